@@ -2,23 +2,27 @@
 
     python benchmarks/bvh.py [--sizes 3,6,8] [--rays 1000000]
 
-Meshes: icospheres (subdivisions 3, 6, 8: 1 280, 81 920, 1 310 720 triangles) with a
-little radial noise. Rays: 1M coherent (a 1000 x 1000 pinhole camera looking at the
+Meshes: icospheres (subdivisions 3, 6, 8: 1 280, 81 920, 1 310 720 triangles) and a
+1 004 000-triangle UV sphere (the build target's size), all with a little radial noise. Rays: 1M coherent (a 1000 x 1000 pinhole camera looking at the
 mesh from outside) and 1M incoherent (random directions from random points inside the
-bounds). Reported: build seconds (no cache), Mrays/s for numpy rays in -> numpy hits out
-(retinacl.bvh.intersect) and for the kernel alone (rays already on the device), and,
-when `embreex` imports, Embree's Mrays/s on the same mesh and rays (rays split over one
-Python thread per core) and the ratio.
+bounds). Reported: build seconds (both trees, no cache; the best of two builds for
+meshes of 100k triangles or more, as the machine is noisy), Mrays/s for numpy rays in ->
+numpy hits out (retinacl.bvh.intersect) and for the kernel alone (rays already on the
+device), and, when `embreex` imports, Embree's Mrays/s on the same mesh and rays (rays
+split over one Python thread per core) and the ratio, by wall time and by CPU time.
 
-Packets (kernels/bvh.cl bvh_closest_hit_packets, 8 rays per work-item in float8 lanes):
-kernel-only Mrays/s of the packet traversal on the same rays and the packet / scalar
-ratio. The coherent rays are ordered by 2 x 4 pixel tiles (one tile per packet); a third
-ray set, "pupil", is what the renderer traces: packets of 8 rays from points spread over
-a 3 mm disc (a pupil, in scene metres) 0.5 m in front of the mesh toward one point of it
-(pixels' scene points jittered over the view), and "pupil_eyechart" the same rays on a
-112-triangle eye-chart-like scene (a textured wall of letter quads at 6 m). The packet
-results are checked against the scalar ones (t bit for bit, the triangle except exact
-ties). Writes benchmarks/results/bvh.json and bvh.md. Not a test; a few minutes on 2 cores.
+Kernels: "kernel" is the single-ray traversal of the 8-wide tree (kernels/bvh_wide.cl,
+one ray per work-item, what intersect() runs by default); "packet" the packet traversal
+of the binary tree (kernels/bvh.cl bvh_closest_hit_packets, 8 rays per work-item in
+float8 lanes, intersect(packet=True)), with the packet / single-ray ratio and the best
+of the two over Embree. The coherent rays are ordered by 2 x 4 pixel tiles (one tile per
+packet); a third ray set, "pupil", is what the renderer traces: packets of 8 rays from
+points spread over a 3 mm disc (a pupil, in scene metres) 0.5 m in front of the mesh
+toward one point of it (pixels' scene points jittered over the view), and
+"pupil_eyechart" the same rays on a 112-triangle eye-chart-like scene (a textured wall
+of letter quads at 6 m). The packet results are checked against the single-ray ones (t
+bit for bit, the triangle except exact ties). Writes benchmarks/results/bvh.json and
+bvh.md. Not a test; a few minutes on 2 cores.
 """
 
 from __future__ import annotations
@@ -42,7 +46,10 @@ RESULTS = Path(__file__).parent / "results"
 
 
 def noisy_icosphere(subdivisions, rng):
-    m = trimesh.creation.icosphere(subdivisions)
+    return noisy(trimesh.creation.icosphere(subdivisions), rng)
+
+
+def noisy(m, rng):
     v = m.vertices * (1.0 + 0.01 * rng.uniform(-1, 1, (len(m.vertices), 1)))
     return v, np.asarray(m.faces)
 
@@ -95,10 +102,10 @@ def incoherent_rays(n, lo, hi, rng):
     return o.astype(np.float32), (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-def time_kernel(bvh, o, d, repeats=2, name="bvh_closest_hit_rays"):
+def time_kernel(bvh, o, d, repeats=2, name="bvh_wide_closest_hit_rays"):
     ctx, queue, _ = get_context()
     program = bvh_program(ctx)
-    nodes, tris = bvh.device_buffers(ctx)
+    nodes, tris, wide, blocks = bvh.device_buffers(ctx)
     mf = cl.mem_flags
     n = len(o)
     bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=x) for x in (o, d, np.full(n, np.inf, np.float32))]
@@ -109,7 +116,8 @@ def time_kernel(bvh, o, d, repeats=2, name="bvh_closest_hit_rays"):
     for _ in range(repeats):
         queue.finish()
         t0, c0 = time.perf_counter(), time.process_time()
-        k(queue, (items,), None, nodes, tris, *bufs, np.float32(0), np.int32(n), out)
+        tree = (wide, blocks) if "_wide_" in name else (nodes, tris)
+        k(queue, (items,), None, *tree, *bufs, np.float32(0), np.int32(n), out)
         queue.finish()
         best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.process_time() - c0)
     return best, best_cpu
@@ -140,15 +148,20 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="3,6,8", help="icosphere subdivisions")
     ap.add_argument("--rays", type=int, default=1_000_000)
+    ap.add_argument("--no-million", dest="million", action="store_false",
+                    help="skip the 1M-triangle UV sphere (build target)")
     args = ap.parse_args()
     rng = np.random.default_rng(7)
     ctx, queue, info = get_context()
     threads = os.cpu_count() or 1
     rows = []
     meshes = [("icosphere", sub, *noisy_icosphere(sub, rng)) for sub in [int(s) for s in args.sizes.split(",")]]
+    if args.million:  # the build target's size exactly: a 1.004M-triangle UV sphere
+        meshes.append(("uvsphere", None, *noisy(trimesh.creation.uv_sphere(1.0, count=[501, 501]), rng)))
     meshes.append(("eyechart", None, *eye_chart_scene()))
     for mesh, sub, v, f in meshes:
-        bvh = build_bvh(v, f, cache=False)
+        bvh = min((build_bvh(v, f, cache=False) for _ in range(2 if len(f) >= 100_000 else 1)),
+                  key=lambda b: b.build_seconds)
         lo, hi = v.min(0) * 0.9, v.max(0) * 0.9
         if mesh == "eyechart":  # eye 6 m before the chart, looking at it
             sets = [("pupil", pupil_rays(args.rays, lambda k: np.stack(
@@ -159,7 +172,7 @@ def main():
                 w[:, 2] = -np.abs(w[:, 2])
                 return w / np.linalg.norm(w, axis=1, keepdims=True)
             sets = [("coherent", coherent_rays(args.rays)), ("incoherent", incoherent_rays(args.rays, lo, hi, rng)),
-                    ("pupil", pupil_rays(args.rays, on_sphere, [0, 0, -1.5], rng))]
+                    ("pupil", pupil_rays(args.rays, on_sphere, [0, 0, -1.5], rng))][:2 if mesh == "uvsphere" else 3]
         for kind, (o, d) in sets:
             n = len(o)
             intersect(bvh, o[:1000], d[:1000])  # compile and upload outside the timing
@@ -170,7 +183,7 @@ def main():
             packet_hits = intersect(bvh, o, d, packet=True)
             p_s, _ = time_kernel(bvh, o, d, name="bvh_closest_hit_packets")
             same_t = np.array_equal(packet_hits.t, hits.t)
-            row = dict(mesh=mesh, triangles=len(f), nodes=len(bvh.nodes), depth=bvh.depth,
+            row = dict(mesh=mesh, triangles=len(f), nodes=len(bvh.nodes), wide_nodes=len(bvh.wide), depth=bvh.depth,
                        sah_cost=round(bvh.sah_cost, 2),
                        build_s=round(bvh.build_seconds, 3), rays=kind, n_rays=n,
                        hit_fraction=round(float(hits.hit.mean()), 3),
@@ -183,6 +196,8 @@ def main():
                 row["embree_mrays_s"] = round(n / emb["seconds"] / 1e6, 3)
                 row["embree_build_s"] = round(emb["build_s"], 3)
                 row["kernel_over_embree"] = round(row["mrays_s_kernel"] / row["embree_mrays_s"], 3)
+                row["best_over_embree"] = round(max(row["mrays_s_kernel"], row["mrays_s_packet"])
+                                                / row["embree_mrays_s"], 3)
                 row["kernel_over_embree_cpu"] = round(emb["cpu_seconds"] / k_cpu, 3)
                 agree = (emb["triangle"].astype(np.int64) == np.where(hits.hit, hits.triangle, -1))
                 row["same_triangle_as_embree"] = round(float(agree.mean()), 5)
@@ -193,10 +208,9 @@ def main():
                 cpu=platform.processor() or platform.machine(), python_threads_for_embree=threads,
                 embree="embreex" if rows and "embree_mrays_s" in rows[0] else "embreex not importable")
     (RESULTS / "bvh.json").write_text(json.dumps(dict(meta=meta, rows=rows), indent=1))
-    cols = ["triangles", "build_s", "depth", "sah_cost", "rays", "hit_fraction", "mrays_s_numpy", "mrays_s_kernel",
-            "mrays_s_packet", "packet_over_scalar", "packet_same_t", "embree_mrays_s", "kernel_over_embree",
-            "kernel_over_embree_cpu",
-            "same_triangle_as_embree"]
+    cols = ["mesh", "triangles", "build_s", "depth", "wide_nodes", "sah_cost", "rays", "hit_fraction", "mrays_s_numpy",
+            "mrays_s_kernel", "mrays_s_packet", "packet_over_scalar", "packet_same_t", "embree_mrays_s",
+            "kernel_over_embree", "kernel_over_embree_cpu", "best_over_embree", "same_triangle_as_embree"]
     lines = [f"# BVH benchmark\n\nDevice: {meta['device']} ({info.compute_units} compute units); "
              f"Embree: {meta['embree']} ({threads} threads).\n",
              "| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]

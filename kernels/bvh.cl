@@ -1,36 +1,33 @@
 #line 2 "bvh.cl"
-/* Ray traversal of the SAH BVH built by retinacl/bvh.py, float32.
+/* Packet traversal of the binary SAH BVH built by retinacl/bvh.py, float32. Single rays
+   use the 8-wide tree instead (bvh_wide.cl).
 
-   bvh_closest_hit: nearest triangle with t_min < t < t_max; bvh_any_hit: whether there is
-   one (shadow rays), stopping at the first. Both walk the depth-first node array with a
-   private stack of BVH_STACK_SIZE (64) entries; the builder keeps every leaf within depth
-   48, and a stack holds at most one entry per level, so it never overflows. Children are
-   visited nearest box first; the far one is pushed with its entry distance and skipped
-   when a closer hit has been found meanwhile.
+   bvh_closest_hit_packet: per lane the nearest triangle with t_min < t < t_max;
+   bvh_any_hit_packet: whether there is one (shadow rays). PACKET_WIDTH (8) rays in float8
+   lanes (kernels/packet.cl) trace the depth-first node array together (union traversal,
+   Wald et al. 2001, "Interactive rendering with coherent ray tracing"): a node is entered
+   by the lanes whose box test passes there (a mask carried down the tree; lanes outside
+   their parent's box never see its children), each lane prunes with its own best t, the
+   nearer child (by the majority of the lanes that hit both) is visited first and one
+   stack of BVH_STACK_SIZE (64) entries is shared, holding the far child with each lane's
+   entry distance (NaN: that lane missed it). The builder keeps every leaf within depth 48
+   and the stack holds at most one entry per level, so it never overflows. Any-hit lanes
+   drop out once occluded; the traversal stops when all are.
 
    Slab test: the classic one, NaN-safe: directions' zero components are made +0 so their
-   inverse is +inf, a ray lying in a slab's plane gives NaN, which fmin/fmax ignore (a ray
-   on a box face counts as inside). The far distance is widened by 1 + 2 gamma(3) (Ize
+   inverse is +inf, a ray lying in a slab's plane gives NaN, which the min/max ignore (a
+   ray on a box face counts as inside). The far distance is widened by 1 + 2 gamma(3) (Ize
    2013, "Robust BVH ray traversal", JCGT 2(2)) so the box test never rejects a triangle
-   the watertight test (triangle.cl, Woop et al. 2013) would hit.
+   the watertight test (triangle.cl, Woop et al. 2013) would hit. Box pruning is
+   conservative and the triangle test is the scalar one lane by lane (bit-identical), so
+   every lane gets the single-ray answer (bvh_wide.cl): the same t, and the same triangle
+   except where two triangles are hit at exactly the same t (at a shared edge or vertex),
+   where the visiting order picks one.
 
    Node: count >= 0 is a leaf of `count` triangles from triangles[offset]; count < 0 an
    inner node (split axis -1 - count), left child next in the array, right at offset.
    Results: BvhHit {t, triangle (index in the caller's faces), u, v (barycentrics of the
-   face's 2nd and 3rd vertices)}; t = INFINITY and triangle = -1 on a miss.
-
-   Packets (kernels/packet.cl, 8 rays in float8 lanes): bvh_closest_hit_packet and
-   bvh_any_hit_packet trace the active lanes together (union traversal, Wald et al. 2001,
-   "Interactive rendering with coherent ray tracing"): a node is entered by the lanes
-   whose box test passes there (a mask carried down the tree; lanes outside their
-   parent's box never see its children), each lane prunes with its own best t, the nearer
-   child (by the majority of the lanes that hit both) is visited first and one stack is
-   shared, holding the far child with each lane's entry distance (NaN: that lane missed
-   it). Box and triangle tests do the scalar arithmetic lane by lane (bit-identical), and
-   box pruning is conservative, so every lane gets the scalar answer: the same t, and the
-   same triangle except where two triangles are hit at exactly the same t (at a shared
-   edge or vertex), where the visiting order picks one. Any-hit lanes drop out of the
-   traversal once occluded; it stops when all are. */
+   face's 2nd and 3rd vertices)}; t = INFINITY and triangle = -1 on a miss. */
 #ifndef RETINACL_BVH_CL
 #define RETINACL_BVH_CL
 
@@ -38,51 +35,6 @@
 
 /* gamma(3) = 3 eps / (1 - 3 eps) for float32 (pbrt, Ize 2013) */
 #define BVH_ROBUST_FAR (1.0f + 2.0f * (3.0f * 0x1.0p-24f) / (1.0f - 3.0f * 0x1.0p-24f))
-
-typedef struct {
-    float ox, oy, oz;
-    float ix, iy, iz;  /* 1 / direction, +inf for zero components */
-    int nx, ny, nz;    /* float index in BvhNode of the near plane per axis: lo (0..2) where
-                          the inverse is >= 0, else hi (4..6); the far one is nx ^ 4 */
-    WatertightRay w;
-} BvhRay;
-
-inline bool bvh_ray(float3 org, float3 dir, BvhRay* r)
-{
-    float3 inv = 1.0f / (dir + 0.0f);  /* -0 + 0 = +0: zero components give +inf */
-    r->ox = org.x; r->oy = org.y; r->oz = org.z;
-    r->ix = inv.x; r->iy = inv.y; r->iz = inv.z;
-    r->nx = inv.x >= 0.0f ? 0 : 4;
-    r->ny = inv.y >= 0.0f ? 1 : 5;
-    r->nz = inv.z >= 0.0f ? 2 : 6;
-    return watertight_ray(org, dir, &r->w);
-}
-
-/* fmax/fmin as OpenCL defines them (a NaN operand is ignored: the other one is returned),
-   written out because PoCL compiles the builtins to calls (_cl_fmax, _cl_fmin: about 40%
-   of the scalar traversal's time in a perf profile); these become compare + blend. */
-inline float bvh_fmax(float a, float b) { return (a > b || b != b) ? a : b; }
-inline float bvh_fmin(float a, float b) { return (a < b || b != b) ? a : b; }
-
-/* Entry distance of the ray into the node's box if it meets it within (t_min, t_max).
-   Scalar code with the near/far plane picked before the arithmetic (the same products
-   as selecting among both planes' distances afterwards): PoCL makes float3
-   select/fmin/fmax out-of-line calls, and the scalar builtins too (see above). */
-inline bool bvh_box(__global const BvhNode* n, const BvhRay* r, float t_min, float t_max, float* t_near)
-{
-    __global const float* b = (__global const float*)n;
-    float tnx = (b[r->nx] - r->ox) * r->ix;
-    float tny = (b[r->ny] - r->oy) * r->iy;
-    float tnz = (b[r->nz] - r->oz) * r->iz;
-    float tfx = (b[r->nx ^ 4] - r->ox) * r->ix;
-    float tfy = (b[r->ny ^ 4] - r->oy) * r->iy;
-    float tfz = (b[r->nz ^ 4] - r->oz) * r->iz;
-    float t_in = bvh_fmax(bvh_fmax(tnx, tny), bvh_fmax(tnz, t_min));
-    float t_out = bvh_fmin(bvh_fmin(tfx, tfy), tfz) * BVH_ROBUST_FAR;
-    t_out = bvh_fmin(t_out, t_max);
-    *t_near = t_in;
-    return t_in <= t_out;
-}
 
 /* Start loading what visiting child c reads first: the box of its right child (inner node;
    the left one is next to c in the array) or its first triangle (leaf). Issued for both
@@ -96,127 +48,6 @@ inline void bvh_prefetch(__global const BvhNode* nodes, __global const BvhTriang
         __builtin_prefetch((__global const char*)&nodes[off]);
     else
         __builtin_prefetch((__global const char*)&tris[off]);
-}
-
-inline bool bvh_closest_hit(__global const BvhNode* nodes, __global const BvhTriangle* tris, float3 org,
-                            float3 dir, float t_min, float t_max, BvhHit* hit)
-{
-    hit->t = INFINITY;
-    hit->triangle = -1;
-    hit->u = 0.0f;
-    hit->v = 0.0f;
-    BvhRay ray;
-    float t_near;
-    if (!bvh_ray(org, dir, &ray) || !(t_max > t_min) || !bvh_box(&nodes[0], &ray, t_min, t_max, &t_near))
-        return false;
-    float t_best = t_max;
-    int stack_node[BVH_STACK_SIZE];
-    float stack_t[BVH_STACK_SIZE];
-    int sp = 0;
-    int node = 0;
-    for (;;) {
-        const int count = nodes[node].count;
-        const int offset = nodes[node].offset;
-        if (count >= 0) {
-            for (int i = offset; i < offset + count; ++i) {
-                float t, b1, b2;
-                if (intersect_triangle_watertight(&ray.w, tris[i].v, t_min, t_best, &t, &b1, &b2)) {
-                    t_best = t;
-                    hit->triangle = tris[i].face;
-                    hit->u = b1;
-                    hit->v = b2;
-                }
-            }
-        } else {
-            int l = node + 1, r = offset;
-            float tl, tr;
-            bvh_prefetch(nodes, tris, l);
-            bvh_prefetch(nodes, tris, r);
-            bool hl = bvh_box(&nodes[l], &ray, t_min, t_best, &tl);
-            bool hr = bvh_box(&nodes[r], &ray, t_min, t_best, &tr);
-            if (hl && hr) {
-                if (tr < tl) {
-                    int ti = l; l = r; r = ti;
-                    float tt = tl; tl = tr; tr = tt;
-                }
-                stack_node[sp] = r;
-                stack_t[sp] = tr;
-                ++sp;
-                node = l;
-                continue;
-            }
-            if (hl) { node = l; continue; }
-            if (hr) { node = r; continue; }
-        }
-        /* pop the next far child still in front of the best hit */
-        bool found = false;
-        while (sp > 0) {
-            --sp;
-            if (stack_t[sp] <= t_best) {
-                node = stack_node[sp];
-                found = true;
-                break;
-            }
-        }
-        if (!found)
-            break;
-    }
-    if (hit->triangle >= 0)
-        hit->t = t_best;
-    return hit->triangle >= 0;
-}
-
-/* Some hit with t_min < t < t_max (not necessarily the closest); *hit tells which. */
-inline bool bvh_any_hit(__global const BvhNode* nodes, __global const BvhTriangle* tris, float3 org, float3 dir,
-                        float t_min, float t_max, BvhHit* hit)
-{
-    hit->t = INFINITY;
-    hit->triangle = -1;
-    hit->u = 0.0f;
-    hit->v = 0.0f;
-    BvhRay ray;
-    float t_near;
-    if (!bvh_ray(org, dir, &ray) || !(t_max > t_min) || !bvh_box(&nodes[0], &ray, t_min, t_max, &t_near))
-        return false;
-    int stack_node[BVH_STACK_SIZE];
-    int sp = 0;
-    int node = 0;
-    for (;;) {
-        const int count = nodes[node].count;
-        const int offset = nodes[node].offset;
-        if (count >= 0) {
-            for (int i = offset; i < offset + count; ++i) {
-                float t, b1, b2;
-                if (intersect_triangle_watertight(&ray.w, tris[i].v, t_min, t_max, &t, &b1, &b2)) {
-                    hit->t = t;
-                    hit->triangle = tris[i].face;
-                    hit->u = b1;
-                    hit->v = b2;
-                    return true;
-                }
-            }
-        } else {
-            int l = node + 1, r = offset;
-            float tl, tr;
-            bvh_prefetch(nodes, tris, l);
-            bvh_prefetch(nodes, tris, r);
-            bool hl = bvh_box(&nodes[l], &ray, t_min, t_max, &tl);
-            bool hr = bvh_box(&nodes[r], &ray, t_min, t_max, &tr);
-            if (hl && hr) {
-                if (tr < tl) {
-                    int ti = l; l = r; r = ti;
-                }
-                stack_node[sp++] = r;
-                node = l;
-                continue;
-            }
-            if (hl) { node = l; continue; }
-            if (hr) { node = r; continue; }
-        }
-        if (sp == 0)
-            return false;
-        node = stack_node[--sp];
-    }
 }
 
 /* ---------------------------------------------------------------- packets of rays */
@@ -289,7 +120,7 @@ inline void bvh_children_packet(__global const BvhNode* nodes, __global const Bv
 }
 
 /* Closest hit of each active lane (active: -1 true, 0 false) with t_min < t < t_max:
-   per lane what bvh_closest_hit returns (t = INFINITY, triangle = -1, u = v = 0 on a miss
+   per lane what bvh_wide_closest_hit returns (t = INFINITY, triangle = -1, u = v = 0 on a miss
    and in inactive lanes). Returns whether any lane hit. */
 inline bool bvh_closest_hit_packet(__global const BvhNode* nodes, __global const BvhTriangle* tris, vec3P org,
                                    vec3P dir, intP active, floatP t_min, floatP t_max, floatP* t, intP* triangle,
@@ -366,8 +197,8 @@ inline bool bvh_closest_hit_packet(__global const BvhNode* nodes, __global const
     return anyP(hit);
 }
 
-/* bvh_any_hit per lane, also telling which hit was found (t, triangle, u, v as in
-   bvh_closest_hit_packet; the triangle need not be the scalar one's). Returns the mask
+/* bvh_wide_any_hit per lane, also telling which hit was found (t, triangle, u, v as in
+   bvh_closest_hit_packet; the triangle need not be the single-ray one's). Returns the mask
    of occluded lanes. */
 inline intP bvh_any_hit_packet_hits(__global const BvhNode* nodes, __global const BvhTriangle* tris, vec3P org,
                                     vec3P dir, intP active, floatP t_min, floatP t_max, floatP* t, intP* triangle,
@@ -452,34 +283,10 @@ inline intP bvh_any_hit_packet(__global const BvhNode* nodes, __global const Bvh
     return bvh_any_hit_packet_hits(nodes, tris, org, dir, active, t_min, t_max, &t, &triangle, &u, &v);
 }
 
-/* One work-item per ray: origins, directions are n x 3 floats, t_max one per ray. */
-__kernel void bvh_closest_hit_rays(__global const BvhNode* nodes, __global const BvhTriangle* tris,
-                                   __global const float* origins, __global const float* directions,
-                                   __global const float* t_max, float t_min, int n, __global BvhHit* hits)
-{
-    int i = get_global_id(0);
-    if (i >= n)
-        return;
-    BvhHit h;
-    bvh_closest_hit(nodes, tris, vload3(i, origins), vload3(i, directions), t_min, t_max[i], &h);
-    hits[i] = h;
-}
-
-__kernel void bvh_any_hit_rays(__global const BvhNode* nodes, __global const BvhTriangle* tris,
-                               __global const float* origins, __global const float* directions,
-                               __global const float* t_max, float t_min, int n, __global BvhHit* hits)
-{
-    int i = get_global_id(0);
-    if (i >= n)
-        return;
-    BvhHit h;
-    bvh_any_hit(nodes, tris, vload3(i, origins), vload3(i, directions), t_min, t_max[i], &h);
-    hits[i] = h;
-}
-
 /* PACKET_WIDTH consecutive rays per work-item (work-item p: rays 8p .. 8p + 7; lanes at
-   or past n are inactive); same arguments and results as bvh_closest_hit_rays. Launch
-   ceil(n / PACKET_WIDTH) work-items. */
+   or past n are inactive); the arguments and results of bvh_wide_closest_hit_rays
+   (bvh_wide.cl) with the binary tree's nodes and triangles. Launch ceil(n / PACKET_WIDTH)
+   work-items. */
 inline intP bvh_load_packet(int base, int n, __global const float* origins, __global const float* directions,
                             __global const float* t_max, vec3P* o, vec3P* d, floatP* tmax)
 {

@@ -25,7 +25,7 @@
 #include "sample.cl"
 #include "pupil_bounds.cl"
 #ifdef HAVE_SCENE
-#include "bvh.cl"
+#include "bvh_wide.cl"  /* and bvh.cl */
 #endif
 #ifdef HAVE_TEXTURES
 #include "texture.cl"
@@ -58,8 +58,10 @@ inline float luminance(float3 c)
 
 #ifdef HAVE_SCENE
 typedef struct {
-    __global const BvhNode* nodes;
+    __global const BvhNode* nodes;       /* binary tree: packets (the pupil samples of a pixel) */
     __global const BvhTriangle* tris;
+    __global const BvhWideNode* wide;    /* 8-wide tree: single rays (shadow rays) */
+    __global const BvhLeafBlock* blocks;
     __global const float* vertices;      /* (V, 3) m */
     __global const int* faces;           /* (F, 3) */
     __global const int* face_material;   /* (F,) */
@@ -92,7 +94,7 @@ inline float3 lambert_direct(const SceneDev* sc, float3 albedo, float3 n, float3
 {
     float cos_i = dot(n, wi);
     BvhHit blocker;
-    if (cos_i <= 0.0f || bvh_any_hit(sc->nodes, sc->tris, x_off, wi, 0.0f, t_max, &blocker))
+    if (cos_i <= 0.0f || bvh_wide_any_hit(sc->wide, sc->blocks, x_off, wi, 0.0f, t_max, &blocker))
         return (float3)(0.0f);
     return albedo * M_1_PI_F * power * cos_i;
 }
@@ -191,6 +193,7 @@ __kernel void render_pass(
     float3 background,
 #ifdef HAVE_SCENE
     __global const BvhNode* nodes, __global const BvhTriangle* tris,
+    __global const BvhWideNode* wide, __global const BvhLeafBlock* blocks,
     __global const float* vertices, __global const int* faces, __global const int* face_material,
     __global const float* uv, __global const SceneMaterial* materials,
     __global const float* texels, __global const int4* tex_info,
@@ -205,8 +208,8 @@ __kernel void render_pass(
         return;
     EyePoseDev pose = {rot0, rot1, rot2, eye_position};
 #ifdef HAVE_SCENE
-    SceneDev sc = {nodes, tris, vertices, faces, face_material, uv, materials, texels, tex_info, lights, n_lights,
-                   emitters, emitter_cdf, n_emitters};
+    SceneDev sc = {nodes, tris, wide, blocks, vertices, faces, face_material, uv, materials, texels, tex_info,
+                   lights, n_lights, emitters, emitter_cdf, n_emitters};
 #endif
     uint2 key = (uint2)(seed_lo, seed_hi);
     uint pixel = pixel_ids[i];

@@ -23,6 +23,9 @@ at triangles[offset]; an inner node has count = -1 - split axis and offset = its
 child. Triangles are reordered into leaf order as BvhTriangle {v[9], face}, the three
 float32 vertices (in the face's own vertex order) and the index of the face in the
 original order, which is what intersect() reports. An empty mesh is one empty leaf.
+That binary tree serves packets of coherent rays (kernels/bvh.cl); single rays use the
+same tree collapsed 8-wide with its leaves' triangles in SIMD blocks (retinacl/bvh_wide.py,
+kernels/bvh_wide.cl), which bounds and tests eight boxes or triangles at a time.
 
 Bounds are computed from the float32 vertices, so they contain the triangles exactly;
 the kernel's slab test widens its far distance by 1 + 2 gamma(3) (Ize 2013, "Robust BVH
@@ -38,7 +41,7 @@ accepted for callers that prefer a distance (it must exceed the error of p, abou
 
 Cache: builds of meshes with at least CACHE_MIN_TRIANGLES triangles are stored in
 ``$RETINACL_CACHE_DIR/bvh/<sha256>.npz`` (default ~/.cache/retinacl), keyed by the
-float32 vertices, the int32 faces and the builder's parameters and version.
+float32 vertices, the int32 faces and the builder's parameters and version (both trees).
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .bvh_wide import LEAF_WIDTH, WIDE_LEAF_MAX, collapse_wide, empty_wide
 from .resources import cache_dir
 from .structs import register_struct
 
@@ -60,7 +64,7 @@ BVH_MAX_LEAF = 8
 BVH_MEDIAN_DEPTH = 48
 BVH_STACK_SIZE = 64
 PACKET_WIDTH = 8        # rays per packet (kernels/packet.cl)
-BUILDER_VERSION = 1
+BUILDER_VERSION = 2  # 2: the 8-wide tree is cached too
 CACHE_MIN_TRIANGLES = 50_000
 
 # count >= 0: leaf of `count` triangles from triangles[offset];
@@ -83,6 +87,8 @@ class Bvh:
     n_triangles: int
     depth: int              # deepest leaf (root = 0)
     sah_cost: float         # expected cost of a random ray, in triangle tests
+    wide: np.ndarray        # BVH_WIDE_NODE_DTYPE: the same tree 8-wide, for single rays (bvh_wide.py)
+    leaf_blocks: np.ndarray  # BVH_LEAF_BLOCK_DTYPE: the wide tree's leaves' triangles
     build_seconds: float = 0.0
     from_cache: bool = False
     _device: dict = field(default_factory=dict, repr=False, compare=False)
@@ -92,7 +98,8 @@ class Bvh:
         return np.array([self.nodes[0]["lo"], self.nodes[0]["hi"]], np.float64)
 
     def device_buffers(self, ctx):
-        """(nodes, triangles) as OpenCL buffers on ctx, uploaded once per context."""
+        """(nodes, triangles, wide nodes, leaf blocks) as OpenCL buffers on ctx, uploaded once
+        per context."""
         key = id(ctx)
         if key not in self._device:
             import pyopencl as cl
@@ -102,6 +109,8 @@ class Bvh:
                 ctx,
                 cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(self.nodes)),
                 cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(self.triangles)),
+                cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(self.wide)),
+                cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(self.leaf_blocks)),
             )
         return self._device[key][1:]
 
@@ -187,6 +196,7 @@ def _sah_axis(b, node_of, k, n_bins, lo, hi):
 # Nodes with more triangles than this are binned on an evenly strided sample of this
 # many (about): the split they choose is the same to within the binning's own coarseness.
 SAH_SAMPLE = 4096
+PARALLEL_MIN_TRIANGLES = 100_000   # _build_tree: root subtrees built in two threads
 
 
 def _bin_of(pc_axis, cmin_axis, scale_axis, n_bins):
@@ -197,8 +207,13 @@ def _bin_of(pc_axis, cmin_axis, scale_axis, n_bins):
     return b
 
 
-def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS):
-    """Breadth-first binned SAH build. lo, hi: (3, M) float32 triangle bounds.
+def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS, depth0=0, split_root_min=None):
+    """Breadth-first binned SAH build. lo, hi: (3, M) float32 triangle bounds; depth0: the
+    depth of this (sub)tree's root.
+
+    A tree of split_root_min (default PARALLEL_MIN_TRIANGLES) triangles or more has its two
+    root subtrees built in two threads (numpy releases the GIL in most of the per-level passes: about 1.3x on two
+    cores); always, whatever the number of cores, so the tree does not depend on it.
 
     Returns per-node arrays (in creation order), the node ids of each level, and the
     primitive order (leaf order)."""
@@ -223,7 +238,7 @@ def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS):
     cnt = np.array([m], np.int32)
     gstart = np.array([0], np.int64)     # start in the final primitive order
     n_nodes = 1
-    depth = 0
+    depth = depth0
     levels = []
     while len(node_id):
         levels.append(node_id)
@@ -318,6 +333,10 @@ def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS):
         src[new_pos] = np.arange(n_act, dtype=np.intp) if kept is None else kept
         ids = ids[src]
         data = np.take(data, src, axis=1)
+        split_root = PARALLEL_MIN_TRIANGLES if split_root_min is None else split_root_min
+        if depth == depth0 and split[0] and m >= split_root:
+            return _build_root_subtrees(t_lo[0], t_hi[0], t_axis[0], depth0, ids, data, int(n_left[0]),
+                                        max_leaf, n_bins)
 
         ks = int(split.sum())
         sl = n_left[split]
@@ -337,6 +356,35 @@ def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS):
     tree = dict(lo=t_lo[:n_nodes], hi=t_hi[:n_nodes], left=t_left[:n_nodes], right=t_right[:n_nodes],
                 start=t_start[:n_nodes], count=t_count[:n_nodes], axis=t_axis[:n_nodes],
                 depth=t_depth[:n_nodes])
+    return tree, levels, order
+
+
+def _build_root_subtrees(root_lo, root_hi, root_axis, depth0, ids, data, n_left, max_leaf, n_bins):
+    """The rest of _build_tree once the root is split (its primitives ids / bounds data
+    partitioned, the first n_left going left): both subtrees built in two threads, then
+    joined under the root (left subtree's nodes from 1, the right's after them)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    parts = [(ids[:n_left], data[:, :n_left]), (ids[n_left:], data[:, n_left:])]
+    with ThreadPoolExecutor(2) as pool:
+        subs = list(pool.map(lambda p: _build_tree(p[1][:3], p[1][3:], max_leaf, n_bins, depth0 + 1, np.inf), parts))
+    (tl, lv_l, ord_l), (tr, lv_r, ord_r) = subs
+    off_r = 1 + len(tl["left"])
+
+    def join(key, shift_l=0, shift_r=0, root=None):
+        a, b = tl[key], tr[key]
+        if shift_l:
+            a, b = np.where(a >= 0, a + shift_l, a), np.where(b >= 0, b + shift_r, b)
+        return np.concatenate([np.asarray([root], a.dtype).reshape((1,) + a.shape[1:]), a, b])
+
+    tree = dict(lo=join("lo", root=root_lo), hi=join("hi", root=root_hi), left=join("left", 1, off_r, 1),
+                right=join("right", 1, off_r, off_r), axis=join("axis", root=root_axis),
+                depth=join("depth", root=depth0), count=join("count", root=len(ids)))
+    tree["start"] = np.concatenate([[0], tl["start"], tr["start"] + n_left])
+    levels = [np.array([0], np.int64)]
+    for d in range(max(len(lv_l), len(lv_r))):
+        levels.append(np.concatenate([lv[d] + off for lv, off in ((lv_l, 1), (lv_r, off_r)) if d < len(lv)]))
+    order = np.concatenate([parts[0][0][ord_l], parts[1][0][ord_r]])
     return tree, levels, order
 
 
@@ -371,7 +419,8 @@ def _sah_cost(tree):
 def _cache_path(vertices32, faces32):
     h = hashlib.sha256()
     h.update(f"retinacl-bvh v{BUILDER_VERSION} bins={BVH_BINS} leaf={BVH_MAX_LEAF} "
-             f"median={BVH_MEDIAN_DEPTH} {vertices32.shape} {faces32.shape}".encode())
+             f"median={BVH_MEDIAN_DEPTH} wide={WIDE_LEAF_MAX},{LEAF_WIDTH} {vertices32.shape} "
+             f"{faces32.shape}".encode())
     h.update(vertices32.tobytes())
     h.update(faces32.tobytes())
     return cache_dir("bvh") / f"{h.hexdigest()}.npz"
@@ -404,7 +453,7 @@ def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
         try:
             with np.load(path) as z:
                 bvh = Bvh(z["nodes"], z["triangles"], int(z["n_triangles"]), int(z["depth"]),
-                          float(z["sah_cost"]), from_cache=True)
+                          float(z["sah_cost"]), z["wide"], z["leaf_blocks"], from_cache=True)
             bvh.build_seconds = time.perf_counter() - t0
             return bvh
         except (OSError, KeyError, ValueError):
@@ -416,22 +465,25 @@ def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
         nodes["lo"], nodes["hi"] = np.inf, -np.inf
         triangles = np.zeros(1, BVH_TRIANGLE_DTYPE)
         triangles["face"] = -1
-        bvh = Bvh(nodes, triangles, 0, 0, 0.0)
+        bvh = Bvh(nodes, triangles, 0, 0, 0.0, *empty_wide())
     else:
-        lo = tri.min(axis=1).T.copy()
-        hi = tri.max(axis=1).T.copy()
+        v0, v1, v2 = tri[:, 0].T, tri[:, 1].T, tri[:, 2].T  # (3, m) each (min over axis 1 is slower)
+        lo = np.minimum(np.minimum(v0, v1), v2)
+        hi = np.maximum(np.maximum(v0, v1), v2)
         tree, levels, order = _build_tree(lo, hi)
         nodes = _flatten(tree, levels)
         triangles = np.zeros(m, BVH_TRIANGLE_DTYPE)
         triangles["v"] = tri[order].reshape(m, 9)
         triangles["face"] = order
-        bvh = Bvh(nodes, triangles, m, int(tree["depth"].max()), _sah_cost(tree))
+        wide, blocks, _ = collapse_wide(tree, triangles)
+        bvh = Bvh(nodes, triangles, m, int(tree["depth"].max()), _sah_cost(tree), wide, blocks)
     bvh.build_seconds = time.perf_counter() - t0
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
         np.savez(tmp, nodes=bvh.nodes, triangles=bvh.triangles, n_triangles=bvh.n_triangles,
-                 depth=bvh.depth, sah_cost=bvh.sah_cost)
+                 depth=bvh.depth, sah_cost=bvh.sah_cost, wide=bvh.wide,
+                 leaf_blocks=bvh.leaf_blocks)
         os.replace(tmp, path)
     return bvh
 
@@ -441,7 +493,7 @@ def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
 def bvh_program(ctx):
     from .device import build_program
 
-    return build_program(["bvh.cl"], ctx=ctx)
+    return build_program(["bvh_wide.cl"], ctx=ctx)  # includes bvh.cl
 
 
 def _rays(origins, directions):
@@ -461,10 +513,11 @@ def intersect(bvh: Bvh, origins, directions, device=None, any_hit: bool = False,
     shadow rays; its triangle need not be the closest). t_max: scalar or one per ray.
     Rays with a zero direction miss. Returns Hits (t inf / triangle -1 on a miss).
 
+    Each ray is traced alone through the 8-wide tree (kernels/bvh_wide.cl) by default;
     packet=True traces PACKET_WIDTH (8) consecutive rays together in float8 lanes
     (bvh_closest_hit_packets / bvh_any_hit_packets of kernels/bvh.cl): the same answers
     (bit for bit t; the same triangle except exact ties in t), faster when consecutive
-    rays are coherent (neighbouring pixels, pupil samples of one pixel)."""
+    rays are coherent (pupil samples of one pixel: about 3x, benchmarks/README.md)."""
     import pyopencl as cl
 
     from .device import get_context, kernel
@@ -476,16 +529,19 @@ def intersect(bvh: Bvh, origins, directions, device=None, any_hit: bool = False,
     if n and bvh.n_triangles:
         ctx, queue, _ = get_context(device)
         program = bvh_program(ctx)
-        b_nodes, b_tris = bvh.device_buffers(ctx)
+        b_nodes, b_tris, b_wide, b_blocks = bvh.device_buffers(ctx)
         mf = cl.mem_flags
         b_o = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
         b_d = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
         b_t = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=tmax)
         b_h = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-        name = ("bvh_any_hit" if any_hit else "bvh_closest_hit") + ("_packets" if packet else "_rays")
-        items = -(-n // PACKET_WIDTH) if packet else n
-        kernel(program, name)(queue, (items,), None, b_nodes, b_tris, b_o, b_d, b_t, np.float32(t_min),
-                              np.int32(n), b_h)
+        if packet:
+            name = "bvh_any_hit_packets" if any_hit else "bvh_closest_hit_packets"
+            tree, items = (b_nodes, b_tris), -(-n // PACKET_WIDTH)
+        else:
+            name = "bvh_wide_any_hit_rays" if any_hit else "bvh_wide_closest_hit_rays"
+            tree, items = (b_wide, b_blocks), n
+        kernel(program, name)(queue, (items,), None, *tree, b_o, b_d, b_t, np.float32(t_min), np.int32(n), b_h)
         cl.enqueue_copy(queue, out, b_h)
         queue.finish()
     else:

@@ -182,10 +182,10 @@ def render(scene=None, eye="navarro", retina="model", center=(0.0, 0.0), center_
         from .bvh import build_bvh
 
         bvh = build_bvh(sc.vertices, sc.faces)
-        b_nodes, b_tris = bvh.device_buffers(ctx)
+        b_nodes, b_tris, b_wide, b_blocks = bvh.device_buffers(ctx)
         atlas = sc.texture_atlas()
         lights = sc.device_lights()
-        scene_args = [b_nodes, b_tris, buf(sc.vertices, np.float32), buf(sc.faces, np.int32),
+        scene_args = [b_nodes, b_tris, b_wide, b_blocks, buf(sc.vertices, np.float32), buf(sc.faces, np.int32),
                       buf(sc.face_material, np.int32), buf(sc.uv, np.float32), buf(sc.device_materials()),
                       buf(atlas.texels, np.float32), buf(atlas.info, np.int32), buf(lights),
                       np.int32(len(lights)), buf(sc.emissive_faces, np.int32), buf(sc.emissive_cdf, np.float32),

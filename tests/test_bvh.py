@@ -47,8 +47,10 @@ def check_against_brute_force(vertices, faces, o, d, hits):
     assert miss_mismatch.mean() < 1e-4, np.flatnonzero(miss_mismatch)[:10]
     tie = differ & ~miss_mismatch
     if tie.any():
+        f = np.asarray(faces)[hits.triangle[tie]]
         t_alt, _, _, hit_alt = intersect_triangles(o32[tie], d32[tie], v32[f[:, 0]], v32[f[:, 1]], v32[f[:, 2]])
-        assert hit_alt.all() or np.all(np.isfinite(t_alt) | (np.abs(hits.t[tie] - t_ref[tie]) <= 1e-5 * t_ref[tie]))
+        # in float64 the BVH's triangle is hit at the reference t, or just missed (at its edge)
+        assert np.all(~hit_alt | (np.abs(t_alt - t_ref[tie]) <= 1e-5 * t_ref[tie]))
         assert np.all(np.abs(hits.t[tie] - t_ref[tie]) <= 1e-5 * t_ref[tie]), "different triangle, different t"
     assert tie.mean() < 1e-3
     same = ~differ & (tri_ref >= 0)
@@ -121,8 +123,9 @@ def test_rays_from_inside_closed_mesh_never_leak(cl_context, rng, name, packet):
     # (packets: consecutive rays share their origin and aim at neighbouring targets)
     b = build_bvh(mesh.vertices, mesh.faces)
     hits = intersect(b, o, d, packet=packet)
-    if packet:  # every ray is aimed at a shared vertex or edge: near-ties are common here
-        assert check_packet_equals_scalar(mesh.vertices, mesh.faces, o, d, hits, intersect(b, o, d)) < 1e-2 * len(o)
+    if packet:  # every ray is aimed at a shared vertex or edge, where triangles tie exactly and
+        # the two trees' visiting orders pick different ones (each tie is checked to be one)
+        assert check_packet_equals_scalar(mesh.vertices, mesh.faces, o, d, hits, intersect(b, o, d)) < 0.1 * len(o)
     assert len(o) > 2_000
     assert hits.hit.all(), f"{(~hits.hit).sum()} of {len(o)} rays leaked"
     # they reach the surface about where they were aimed (t ~ 1), never pass it
@@ -200,17 +203,18 @@ def test_empty_scene(cl_context, rng):
     from retinacl.device import kernel
 
     ctx, queue, _ = cl_context
-    nodes, tris = b.device_buffers(ctx)
-    out = np.zeros(len(o), bvh_mod.BVH_HIT_DTYPE)
+    _, _, wide, blocks = b.device_buffers(ctx)
     mf = cl.mem_flags
     bufs = [cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(x, np.float32))
             for x in (o, d, np.full(len(o), np.inf))]
-    bo = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
-    kernel(bvh_mod.bvh_program(ctx), "bvh_closest_hit_rays")(queue, (len(o),), None, nodes, tris, *bufs,
-                                                              np.float32(0), np.int32(len(o)), bo)
-    cl.enqueue_copy(queue, out, bo)
-    queue.finish()
-    assert np.all(out["triangle"] == -1)
+    for name in ("bvh_wide_closest_hit_rays", "bvh_wide_any_hit_rays"):
+        out = np.ones(len(o), bvh_mod.BVH_HIT_DTYPE)
+        bo = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
+        kernel(bvh_mod.bvh_program(ctx), name)(queue, (len(o),), None, wide, blocks, *bufs, np.float32(0),
+                                               np.int32(len(o)), bo)
+        cl.enqueue_copy(queue, out, bo)
+        queue.finish()
+        assert np.all(out["triangle"] == -1) and np.all(np.isinf(out["t"]))
 
 
 def test_one_triangle_scene(cl_context, rng):
@@ -278,6 +282,22 @@ def test_structure_and_depth_bound(rng):
         _check_structure(b, m)
 
 
+def test_two_thread_build_equals_sequential(monkeypatch):
+    """Large meshes have their root subtrees built in two threads: the same trees."""
+    mesh = trimesh.creation.icosphere(5)
+    monkeypatch.setattr(bvh_mod, "PARALLEL_MIN_TRIANGLES", 10**9)
+    seq = build_bvh(mesh.vertices, mesh.faces, cache=False)
+    monkeypatch.setattr(bvh_mod, "PARALLEL_MIN_TRIANGLES", 1000)
+    calls = []
+    split = bvh_mod._build_root_subtrees
+    monkeypatch.setattr(bvh_mod, "_build_root_subtrees", lambda *a: calls.append(1) or split(*a))
+    par = build_bvh(mesh.vertices, mesh.faces, cache=False)
+    assert calls == [1]
+    for key in ("nodes", "triangles", "wide", "leaf_blocks"):
+        np.testing.assert_array_equal(getattr(par, key), getattr(seq, key))
+    assert (par.depth, par.sah_cost) == (seq.depth, seq.sah_cost)
+
+
 def test_degenerate_same_centroid_scene_is_intersected(cl_context, rng):
     m = 500
     tri = np.broadcast_to(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float), (m, 3, 3)).copy()
@@ -297,6 +317,8 @@ def test_cache_round_trip(cache_dir, rng):
     assert b2.from_cache
     np.testing.assert_array_equal(b1.nodes, b2.nodes)
     np.testing.assert_array_equal(b1.triangles, b2.triangles)
+    np.testing.assert_array_equal(b1.wide, b2.wide)
+    np.testing.assert_array_equal(b1.leaf_blocks, b2.leaf_blocks)
     moved = mesh.vertices + 1e-3
     assert not build_bvh(moved, mesh.faces, cache=True).from_cache  # keyed by content
     assert len(list((cache_dir / "bvh").glob("*.npz"))) == 2
@@ -383,7 +405,7 @@ def run_masked(cl_context, b, o, d, t_max, active, any_hit=False):
 
     ctx, queue, _ = cl_context
     prg = build_program(["bvh_test_kernels.cl"], ctx=ctx, extra_include=[CL_DIR])
-    nodes, tris = b.device_buffers(ctx)
+    nodes, tris, _, _ = b.device_buffers(ctx)
     n = len(o)
     assert n % 8 == 0
     mf = cl.mem_flags

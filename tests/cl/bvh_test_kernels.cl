@@ -1,11 +1,12 @@
 #line 2 "bvh_test_kernels.cl"
-/* Test-only wrappers of triangle.cl and bvh.cl: one ray/triangle pair per work-item, the
-   self-intersection offset, one triangle against a packet of 8 rays per work-item, and
-   BVH packets with an explicit active mask. */
+/* Test-only wrappers of triangle.cl, bvh.cl and bvh_wide.cl: one ray/triangle pair per
+   work-item, the self-intersection offset, one triangle against a packet of 8 rays per
+   work-item, BVH packets with an explicit active mask, and one ray against one leaf block
+   (vector test) and against the same triangles one by one (scalar test). */
 #ifndef RETINACL_BVH_TEST_KERNELS_CL
 #define RETINACL_BVH_TEST_KERNELS_CL
 
-#include "bvh.cl"
+#include "bvh_wide.cl"  /* and bvh.cl */
 
 __kernel void test_triangle_pairs(__global const float* origins, __global const float* directions,
                                   __global const float* vertices, float t_min, float t_max,
@@ -91,6 +92,35 @@ __kernel void test_bvh_packets_masked(__global const BvhNode* nodes, __global co
     bvh_store_packet(p * PACKET_WIDTH, (p + 1) * PACKET_WIDTH, t, tri, u, v, hits);
     for (int k = 0; k < PACKET_WIDTH; ++k)
         occluded[p * PACKET_WIDTH + k] = lane_intP(occ, k);
+}
+
+/* Ray i against the first count[i] triangles of block i: intersect_block_watertight and
+   the scalar test over the same triangles (vertices: 9 floats per triangle, block i's at
+   vertices + 9 BVH_LEAF_WIDTH i) keeping the first strictly nearer hit. Per ray: lane
+   and t, b1, b2 of each (lane -1, t INFINITY on a miss). */
+__kernel void test_leaf_block(__global const BvhLeafBlock* blocks, __global const float* vertices,
+                              __global const int* count, __global const float* origins,
+                              __global const float* directions, float t_min, float t_max, __global int* lanes,
+                              __global float* results)
+{
+    int i = get_global_id(0);
+    WatertightRay r;
+    watertight_ray(vload3(i, origins), vload3(i, directions), &r);
+    float t = INFINITY, b1 = 0.0f, b2 = 0.0f;
+    int lane = intersect_block_watertight(&r, &blocks[i], count[i], t_min, t_max, &t, &b1, &b2);
+    float st = INFINITY, s1 = 0.0f, s2 = 0.0f;
+    int s_lane = -1;
+    for (int k = 0; k < count[i]; ++k) {
+        float tk, c1, c2;
+        if (intersect_triangle_watertight(&r, vertices + 9 * (BVH_LEAF_WIDTH * i + k), t_min, st < t_max ? st : t_max,
+                                          &tk, &c1, &c2)) {
+            st = tk; s1 = c1; s2 = c2; s_lane = k;
+        }
+    }
+    lanes[2 * i] = lane;
+    lanes[2 * i + 1] = s_lane;
+    vstore3(lane >= 0 ? (float3)(t, b1, b2) : (float3)(INFINITY, 0.0f, 0.0f), 2 * i, results);
+    vstore3((float3)(st, s1, s2), 2 * i + 1, results);
 }
 
 #endif
