@@ -497,8 +497,8 @@ def bvh_program(ctx):
 
 
 def _rays(origins, directions):
-    o = np.asarray(origins, dtype=np.float64)
-    d = np.asarray(directions, dtype=np.float64)
+    o = np.asarray(origins, dtype=np.float32)  # straight to float32 (one rounding, as via float64)
+    d = np.asarray(directions, dtype=np.float32)
     if o.shape[-1:] != (3,) or d.shape[-1:] != (3,):
         raise ValueError(f"intersect: origins and directions must be (n, 3), got {o.shape} and {d.shape}")
     o, d = np.broadcast_arrays(o.reshape(-1, 3), d.reshape(-1, 3))
@@ -517,7 +517,7 @@ def intersect(bvh: Bvh, origins, directions, device=None, any_hit: bool = False,
     packet=True traces PACKET_WIDTH (8) consecutive rays together in float8 lanes
     (bvh_closest_hit_packets / bvh_any_hit_packets of kernels/bvh.cl): the same answers
     (bit for bit t; the same triangle except exact ties in t), faster when consecutive
-    rays are coherent (pupil samples of one pixel: about 3x, benchmarks/README.md)."""
+    rays are coherent (pupil samples of one pixel: 1.4-2x, benchmarks/README.md)."""
     import pyopencl as cl
 
     from .device import get_context, kernel
@@ -549,6 +549,7 @@ def intersect(bvh: Bvh, origins, directions, device=None, any_hit: bool = False,
         out["t"] = np.inf
     tri = out["triangle"].astype(np.int64)
     t = np.where(tri >= 0, out["t"].astype(np.float64), np.inf)
-    bary = np.stack([out["u"], out["v"]], axis=1).astype(np.float64)
+    bary = np.empty((n, 2))
+    bary[:, 0], bary[:, 1] = out["u"], out["v"]
     bary[tri < 0] = 0.0
     return Hits(t, tri, bary)
