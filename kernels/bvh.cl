@@ -59,9 +59,12 @@ typedef struct {
     WatertightRayP w;
 } BvhRayP;
 
-/* Lanes of `active` that carry a ray. */
+/* Lanes of `active` that carry a ray: not those with a zero direction or a NaN or
+   infinite coordinate (as bvh_wide_ray; x - x == 0 iff x is finite). */
 inline intP bvh_ray_packet(vec3P org, vec3P dir, intP active, BvhRayP* r)
 {
+    vec3P zo = sub3P(org, org), zd = sub3P(dir, dir);
+    active &= (zo.x == 0.0f) & (zo.y == 0.0f) & (zo.z == 0.0f) & (zd.x == 0.0f) & (zd.y == 0.0f) & (zd.z == 0.0f);
     r->org = org;
     r->inv = vec3P_make(1.0f / (dir.x + 0.0f), 1.0f / (dir.y + 0.0f), 1.0f / (dir.z + 0.0f));
     r->pos_x = r->inv.x >= 0.0f;

@@ -36,8 +36,13 @@ typedef struct {
     WatertightRay w;
 } BvhWideRay;
 
+/* A ray with a zero direction, or a NaN or infinite coordinate, misses (false) without
+   walking the tree (NaN boxes would let it into every node). x - x == 0 iff x is finite. */
 inline bool bvh_wide_ray(float3 org, float3 dir, BvhWideRay* r)
 {
+    float3 zo = org - org, zd = dir - dir;
+    if (!(zo.x == 0.0f && zo.y == 0.0f && zo.z == 0.0f && zd.x == 0.0f && zd.y == 0.0f && zd.z == 0.0f))
+        return false;
     float3 inv = 1.0f / (dir + 0.0f);  /* -0 + 0 = +0: zero components give +inf */
     r->ox = org.x; r->oy = org.y; r->oz = org.z;
     r->ix = inv.x; r->iy = inv.y; r->iz = inv.z;

@@ -217,6 +217,28 @@ def test_empty_scene(cl_context, rng):
         assert np.all(out["triangle"] == -1) and np.all(np.isinf(out["t"]))
 
 
+@pytest.mark.parametrize("packet", [False, True])
+def test_non_finite_rays_miss(cl_context, rng, packet):
+    """A NaN or infinite coordinate in a ray's origin or direction is a miss (closest and
+    any hit), and does not disturb the finite rays beside it (same packet)."""
+    mesh = trimesh.creation.icosphere(3)
+    b = build_bvh(mesh.vertices, mesh.faces)
+    o, d = random_rays(rng, 8000, -0.5, 0.5)
+    bad = np.zeros(len(o), bool)
+    bad[::3] = True
+    o_bad, d_bad = o.copy(), d.copy()
+    k = np.flatnonzero(bad)
+    for j, value in enumerate((np.nan, np.inf, -np.inf)):
+        sel = k[j::3]
+        (o_bad if j % 2 else d_bad)[sel, rng.integers(0, 3, len(sel))] = value
+    for any_hit in (False, True):
+        ref = intersect(b, o, d, any_hit=any_hit, t_max=10.0)
+        hits = intersect(b, o_bad, d_bad, any_hit=any_hit, t_max=10.0, packet=packet)
+        assert not hits.hit[bad].any() and np.all(np.isinf(hits.t[bad]))
+        np.testing.assert_array_equal(hits.t[~bad], ref.t[~bad])
+        assert ref.hit[~bad].all()  # from inside the sphere every finite ray hits
+
+
 def test_one_triangle_scene(cl_context, rng):
     vertices = np.array([[0, 0, 1], [1, 0, 1], [0, 1, 1]], float)
     b = build_bvh(vertices, [[0, 1, 2]])
