@@ -33,6 +33,15 @@
 
 #include "triangle.cl"
 
+/* A cache hint for a global address. On CPUs (PoCL) the compiler builtin, which becomes a
+   prefetch instruction (PoCL's standard prefetch() is a no-op); elsewhere (GPU compilers)
+   the standard prefetch(). */
+#if defined(__x86_64__) || defined(__aarch64__)
+#define PREFETCH_GLOBAL(p) __builtin_prefetch((__global const char*)(p))
+#else
+#define PREFETCH_GLOBAL(p) prefetch((__global const char*)(p), 1)
+#endif
+
 /* gamma(3) = 3 eps / (1 - 3 eps) for float32 (pbrt, Ize 2013) */
 #define BVH_ROBUST_FAR (1.0f + 2.0f * (3.0f * 0x1.0p-24f) / (1.0f - 3.0f * 0x1.0p-24f))
 
@@ -45,9 +54,9 @@ inline void bvh_prefetch(__global const BvhNode* nodes, __global const BvhTriang
 {
     const int off = nodes[c].offset;
     if (nodes[c].count < 0)
-        __builtin_prefetch((__global const char*)&nodes[off]);
+        PREFETCH_GLOBAL(&nodes[off]);
     else
-        __builtin_prefetch((__global const char*)&tris[off]);
+        PREFETCH_GLOBAL(&tris[off]);
 }
 
 /* ---------------------------------------------------------------- packets of rays */

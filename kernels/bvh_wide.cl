@@ -168,15 +168,15 @@ inline void bvh_wide_prefetch(__global const BvhWideNode* nodes, __global const 
 {
     if (ref >= 0) {
         __global const char* p = (__global const char*)&nodes[ref];
-        __builtin_prefetch(p);
-        __builtin_prefetch(p + 64);
-        __builtin_prefetch(p + 128);
-        __builtin_prefetch(p + 192);
+        PREFETCH_GLOBAL(p);
+        PREFETCH_GLOBAL(p + 64);
+        PREFETCH_GLOBAL(p + 128);
+        PREFETCH_GLOBAL(p + 192);
     } else {
         __global const char* p = (__global const char*)&blocks[(~ref) >> 4];
-        __builtin_prefetch(p);
-        __builtin_prefetch(p + 64);
-        __builtin_prefetch(p + 128);
+        PREFETCH_GLOBAL(p);
+        PREFETCH_GLOBAL(p + 64);
+        PREFETCH_GLOBAL(p + 128);
     }
 }
 
