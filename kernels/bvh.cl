@@ -18,11 +18,14 @@
    inverse is +inf, a ray lying in a slab's plane gives NaN, which the min/max ignore (a
    ray on a box face counts as inside). The far distance is widened by 1 + 2 gamma(3) (Ize
    2013, "Robust BVH ray traversal", JCGT 2(2)) so the box test never rejects a triangle
-   the watertight test (triangle.cl, Woop et al. 2013) would hit. Box pruning is
-   conservative and the triangle test is the scalar one lane by lane (bit-identical), so
-   every lane gets the single-ray answer (bvh_wide.cl): the same t, and the same triangle
-   except where two triangles are hit at exactly the same t (at a shared edge or vertex),
-   where the visiting order picks one.
+   the watertight test (triangle.cl, Woop et al. 2013) would hit; the best t a box is
+   pruned against is widened by the same factor, since a triangle in a box whose rounded
+   entry distance lies an ulp past the best t can still be hit ulps nearer (rays at shared
+   vertices and edges). With that the closest t is the minimum, bit for bit, of the
+   watertight test's t over all triangles (tests/test_bvh.py checks it against the float32
+   twin on every triangle), and the triangle test is the scalar one lane by lane, so every
+   lane gets the single-ray answer (bvh_wide.cl): the same t, and the same triangle except
+   where two triangles are hit at exactly the same t, where the visiting order picks one.
 
    Node: count >= 0 is a leaf of `count` triangles from triangles[offset]; count < 0 an
    inner node (split axis -1 - count), left child next in the array, right at offset.
@@ -82,8 +85,8 @@ inline intP bvh_ray_packet(vec3P org, vec3P dir, intP active, BvhRayP* r)
     return watertight_ray_packet(org, dir, active, &r->w);
 }
 
-/* bvh_box for every lane: the lanes that meet the box within (t_min, t_max) (the caller
-   masks), and their entry distances. */
+/* The slab test for every lane: the lanes that meet the box within (t_min, t_max), t_max
+   widened as the far distance (the caller masks), and their entry distances. */
 inline intP bvh_box_packet(__global const BvhNode* n, const BvhRayP* r, floatP t_min, floatP t_max,
                            floatP* t_near)
 {
@@ -97,7 +100,7 @@ inline intP bvh_box_packet(__global const BvhNode* n, const BvhRayP* r, floatP t
                        fmaxP(selP(t1z, t0z, r->pos_z), t_min));
     floatP t_out = fminP(fminP(selP(t0x, t1x, r->pos_x), selP(t0y, t1y, r->pos_y)),
                         selP(t0z, t1z, r->pos_z)) * BVH_ROBUST_FAR;
-    t_out = fminP(t_out, t_max);
+    t_out = fminP(t_out, t_max * BVH_ROBUST_FAR);
     *t_near = t_in;
     return t_in <= t_out;
 }
@@ -191,7 +194,7 @@ inline bool bvh_closest_hit_packet(__global const BvhNode* nodes, __global const
         bool found = false;
         while (sp > 0) {
             --sp;
-            mask = stack_t[sp] <= t_best;
+            mask = stack_t[sp] <= t_best * BVH_ROBUST_FAR;
             if (anyP(mask)) {
                 node = stack_node[sp];
                 found = true;

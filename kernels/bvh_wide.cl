@@ -12,12 +12,14 @@
    Wald et al. 2014, "Embree: a kernel framework for efficient CPU ray tracing"); popped
    entries farther than the best hit are skipped.
 
-   Box pruning is conservative and every triangle is tested as triangle.cl tests it, so
-   the closest t is the exact minimum over the triangles the watertight test hits, bit for
+   Box pruning is conservative, with the best t it prunes against widened by the far
+   distance's factor (see bvh.cl), and every triangle is tested as triangle.cl tests it,
+   so the closest t is the minimum of the watertight test's t over all triangles, bit for
    bit what the packet traversal of the binary tree (bvh.cl) gives; the triangle is the
-   same except exact ties in t, where the visiting order picks one.
+   same except at exact ties in t, where the visiting order picks one.
 
-   Stack entries are child refs (>= 0 wide node, < 0 leaf ~(block << 4 | count)); the
+   Stack entries are child refs (>= 0 wide node, < 0 leaf ~(block << BVH_LEAF_COUNT_BITS |
+   count)); the
    builder checks that BVH_WIDE_STACK_SIZE entries suffice for its tree. PoCL notes:
    min/max/select are written as compares (the builtins become out-of-line calls), a
    node's child refs are loaded with its boxes (loading one after the box test put a
@@ -65,8 +67,8 @@ inline int mask_bitsP(intP m)
 /* Index of the lowest set bit (bits != 0); OpenCL C 1.2 has clz but not ctz. */
 inline int lowest_bitP(int bits) { return 31 - clz(bits & -bits); }
 
-/* The children of node n whose boxes the ray meets within (t_min, t_max), as bits, and
-   every child's entry distance. */
+/* The children of node n whose boxes the ray meets within (t_min, t_max), t_max widened
+   as the far distance (bvh.cl), as bits, and every child's entry distance. */
 inline int bvh_wide_box(__global const BvhWideNode* n, const BvhWideRay* r, float t_min, float t_max,
                         floatP* t_near)
 {
@@ -79,7 +81,7 @@ inline int bvh_wide_box(__global const BvhWideNode* n, const BvhWideRay* r, floa
     floatP tfz = (b[r->fz] - r->oz) * r->iz;
     floatP t_in = fmaxP(fmaxP(tnx, tny), fmaxP(tnz, (floatP)(t_min)));
     floatP t_out = fminP(fminP(tfx, tfy), tfz) * BVH_ROBUST_FAR;
-    t_out = fminP(t_out, (floatP)(t_max));
+    t_out = fminP(t_out, (floatP)(t_max * BVH_ROBUST_FAR));
     *t_near = t_in;
     return mask_bitsP(t_in <= t_out);
 }
@@ -163,7 +165,8 @@ inline int intersect_block_watertight(const WatertightRay* r, __global const Bvh
 /* ---------------------------------------------------------------- traversal */
 
 /* Start loading what visiting child `ref` reads: a wide node (four cache lines) or the
-   first three lines of a leaf's first block. A hint: no effect on results. */
+   first three of the five lines of a leaf's first block (192 of 320 bytes: prefetching
+   all five was no faster). A hint: no effect on results. */
 inline void bvh_wide_prefetch(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks, int ref)
 {
     if (ref >= 0) {
@@ -173,7 +176,7 @@ inline void bvh_wide_prefetch(__global const BvhWideNode* nodes, __global const 
         PREFETCH_GLOBAL(p + 128);
         PREFETCH_GLOBAL(p + 192);
     } else {
-        __global const char* p = (__global const char*)&blocks[(~ref) >> 4];
+        __global const char* p = (__global const char*)&blocks[(~ref) >> BVH_LEAF_COUNT_BITS];
         PREFETCH_GLOBAL(p);
         PREFETCH_GLOBAL(p + 64);
         PREFETCH_GLOBAL(p + 128);
@@ -257,8 +260,8 @@ inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global con
             }
         } else {
             const int leaf = ~ref;
-            int blk = leaf >> 4;
-            for (int left = leaf & 15; left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
+            int blk = leaf >> BVH_LEAF_COUNT_BITS;
+            for (int left = leaf & ((1 << BVH_LEAF_COUNT_BITS) - 1); left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
                 float t, b1, b2;
                 int lane = intersect_block_watertight(&ray.w, &blocks[blk], left, t_min, t_best, &t, &b1, &b2);
                 if (lane >= 0) {
@@ -273,7 +276,7 @@ inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global con
         bool found = false;
         while (sp > 0) {
             --sp;
-            if (stack_t[sp] <= t_best) {
+            if (stack_t[sp] <= t_best * BVH_ROBUST_FAR) {
                 ref = stack_ref[sp];
                 found = true;
                 break;
@@ -317,8 +320,8 @@ inline bool bvh_wide_any_hit(__global const BvhWideNode* nodes, __global const B
             }
         } else {
             const int leaf = ~ref;
-            int blk = leaf >> 4;
-            for (int left = leaf & 15; left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
+            int blk = leaf >> BVH_LEAF_COUNT_BITS;
+            for (int left = leaf & ((1 << BVH_LEAF_COUNT_BITS) - 1); left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
                 float t, b1, b2;
                 int lane = intersect_block_watertight(&ray.w, &blocks[blk], left, t_min, t_max, &t, &b1, &b2);
                 if (lane >= 0) {

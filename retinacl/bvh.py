@@ -9,8 +9,10 @@
 Build (host, numpy): binned surface area heuristic (MacDonald & Booth 1990; binning as
 in Wald 2007, "On fast construction of SAH-based bounding volume hierarchies"), built
 breadth first: every node of a level is binned, costed and partitioned at once, with
-min(BVH_BINS, n) bins per node along each axis over the centroid bounds, so the work is
-a few numpy passes over the primitives per level, O(M log M) in all. Leaves hold at most
+4 to BVH_BINS bins per node along each axis over the centroid bounds (per level: about
+the level's mean triangles per node; nodes over SAH_SAMPLE triangles are binned on a
+strided sample), so the work is a few numpy passes over the primitives per level,
+O(M log M) in all; the root's two subtrees are built in two threads. Leaves hold at most
 BVH_MAX_LEAF triangles; a node becomes a leaf when that is cheaper than its best split
 (traversal step cost 1, triangle test cost 1). Nodes whose centroids cannot be split, and
 every node once depth + ceil(log2 n) reaches BVH_MEDIAN_DEPTH, are split at the median
@@ -48,12 +50,13 @@ from __future__ import annotations
 
 import hashlib
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .bvh_wide import LEAF_WIDTH, WIDE_LEAF_MAX, collapse_wide, empty_wide
+from .bvh_wide import BVH_WIDE_STACK_SIZE, LEAF_WIDTH, WIDE_LEAF_MAX, WIDTH, collapse_wide, empty_wide
 from .resources import cache_dir
 from .structs import register_struct
 
@@ -207,13 +210,16 @@ def _bin_of(pc_axis, cmin_axis, scale_axis, n_bins):
     return b
 
 
-def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS, depth0=0, split_root_min=None):
+def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS, depth0=0, split_root_min=None,
+                level_means=None):
     """Breadth-first binned SAH build. lo, hi: (3, M) float32 triangle bounds; depth0: the
-    depth of this (sub)tree's root.
+    depth of this (sub)tree's root; level_means: a _LevelMeans shared with the subtrees
+    built beside this one.
 
     A tree of split_root_min (default PARALLEL_MIN_TRIANGLES) triangles or more has its two
-    root subtrees built in two threads (numpy releases the GIL in most of the per-level passes: about 1.3x on two
-    cores); always, whatever the number of cores, so the tree does not depend on it.
+    root subtrees built in two threads (numpy releases the GIL in most of the per-level
+    passes: about 1.3x on two cores), level by level in step, as the bin count of a level
+    depends on the whole level: the tree is the one-thread tree exactly.
 
     Returns per-node arrays (in creation order), the node ids of each level, and the
     primitive order (leaf order)."""
@@ -263,7 +269,8 @@ def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS, depth0=0, split_
 
         # --- best binned SAH split of every node; bins per level: about the mean primitive
         # count (4 to n_bins), so the bin arrays never outgrow the primitive arrays
-        bins_level = int(np.clip(2 ** np.floor(np.log2(max(n_act / k, 1.0))), 4, n_bins))
+        mean = n_act / k if level_means is None else level_means.mean(depth, n_act, k)
+        bins_level = int(np.clip(2 ** np.floor(np.log2(max(mean, 1.0))), 4, n_bins))
         scale *= np.float32(bins_level)
         stride = np.maximum(cnt // SAH_SAMPLE, 1)
         sampled = bool((stride > 1).any())
@@ -359,6 +366,33 @@ def _build_tree(lo, hi, max_leaf=BVH_MAX_LEAF, n_bins=BVH_BINS, depth0=0, split_
     return tree, levels, order
 
 
+class _LevelMeans:
+    """Mean triangles per node of each level, over subtrees built in parallel threads (what
+    the one-thread build sees): each thread reports its level and waits for the others'
+    report of the same level, or for their end."""
+
+    def __init__(self, parties: int):
+        self._cv = threading.Condition()
+        self._parties = parties
+        self._finished = 0
+        self._levels: dict[int, list[int]] = {}
+
+    def mean(self, depth: int, n_active: int, n_nodes: int) -> float:
+        with self._cv:
+            level = self._levels.setdefault(depth, [0, 0, 0])  # triangles, nodes, reports
+            level[0] += n_active
+            level[1] += n_nodes
+            level[2] += 1
+            self._cv.notify_all()
+            self._cv.wait_for(lambda: level[2] + self._finished >= self._parties)
+            return level[0] / level[1]
+
+    def finish(self):
+        with self._cv:
+            self._finished += 1
+            self._cv.notify_all()
+
+
 def _build_root_subtrees(root_lo, root_hi, root_axis, depth0, ids, data, n_left, max_leaf, n_bins):
     """The rest of _build_tree once the root is split (its primitives ids / bounds data
     partitioned, the first n_left going left): both subtrees built in two threads, then
@@ -366,8 +400,16 @@ def _build_root_subtrees(root_lo, root_hi, root_axis, depth0, ids, data, n_left,
     from concurrent.futures import ThreadPoolExecutor
 
     parts = [(ids[:n_left], data[:, :n_left]), (ids[n_left:], data[:, n_left:])]
-    with ThreadPoolExecutor(2) as pool:
-        subs = list(pool.map(lambda p: _build_tree(p[1][:3], p[1][3:], max_leaf, n_bins, depth0 + 1, np.inf), parts))
+    means = _LevelMeans(len(parts))
+
+    def build(part):
+        try:
+            return _build_tree(part[1][:3], part[1][3:], max_leaf, n_bins, depth0 + 1, np.inf, means)
+        finally:
+            means.finish()
+
+    with ThreadPoolExecutor(len(parts)) as pool:
+        subs = list(pool.map(build, parts))
     (tl, lv_l, ord_l), (tr, lv_r, ord_r) = subs
     off_r = 1 + len(tl["left"])
 
@@ -419,8 +461,8 @@ def _sah_cost(tree):
 def _cache_path(vertices32, faces32):
     h = hashlib.sha256()
     h.update(f"retinacl-bvh v{BUILDER_VERSION} bins={BVH_BINS} leaf={BVH_MAX_LEAF} "
-             f"median={BVH_MEDIAN_DEPTH} wide={WIDE_LEAF_MAX},{LEAF_WIDTH} {vertices32.shape} "
-             f"{faces32.shape}".encode())
+             f"median={BVH_MEDIAN_DEPTH} wide={WIDTH},{WIDE_LEAF_MAX},{LEAF_WIDTH},{BVH_WIDE_STACK_SIZE} "
+             f"{vertices32.shape} {faces32.shape}".encode())
     h.update(vertices32.tobytes())
     h.update(faces32.tobytes())
     return cache_dir("bvh") / f"{h.hexdigest()}.npz"
@@ -522,6 +564,8 @@ def intersect(bvh: Bvh, origins, directions, device=None, any_hit: bool = False,
 
     from .device import get_context, kernel
 
+    if not t_min >= 0.0:  # the slab test widens far distances by a factor: they must not be negative
+        raise ValueError(f"intersect: t_min must be >= 0, got {t_min}")
     o, d = _rays(origins, directions)
     n = len(o)
     tmax = np.ascontiguousarray(np.broadcast_to(np.asarray(t_max, np.float32), (n,)))

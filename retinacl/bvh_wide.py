@@ -22,7 +22,7 @@ column per child (a row is one float8 load), child[8]: >= 0 a wide node, < 0 a l
 have the empty box (+inf, -inf), which no ray enters, and child ~0 (no triangles). Nodes
 in breadth-first order, the root first.
 
-Leaf block, 160 bytes: v[9][LEAF_WIDTH], row 3 i + c holds coordinate c of vertex i of
+Leaf block, 320 bytes: v[9][LEAF_WIDTH], row 3 i + c holds coordinate c of vertex i of
 the block's triangles, one per column (the face's own vertex order, as BvhTriangle), and
 face[LEAF_WIDTH], their indices in the caller's faces (-1 in unused columns).
 
@@ -48,7 +48,8 @@ MAX_LEAF_BLOCK = 2 ** (31 - LEAF_COUNT_BITS)
 BVH_WIDE_NODE_DTYPE = np.dtype([("bounds", np.float32, (6, WIDTH)), ("child", np.int32, (WIDTH,)),
                                 ("pad", np.int32, (WIDTH,))])  # pad: 256 bytes, four cache lines
 BVH_LEAF_BLOCK_DTYPE = np.dtype([("v", np.float32, (9, LEAF_WIDTH)), ("face", np.int32, (LEAF_WIDTH,))])
-register_struct("BvhWideNode", BVH_WIDE_NODE_DTYPE, {"BVH_WIDE_STACK_SIZE": BVH_WIDE_STACK_SIZE})
+register_struct("BvhWideNode", BVH_WIDE_NODE_DTYPE, {"BVH_WIDE_STACK_SIZE": BVH_WIDE_STACK_SIZE,
+                                                     "BVH_LEAF_COUNT_BITS": LEAF_COUNT_BITS})
 register_struct("BvhLeafBlock", BVH_LEAF_BLOCK_DTYPE, {"BVH_LEAF_WIDTH": LEAF_WIDTH})
 
 

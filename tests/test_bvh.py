@@ -134,6 +134,29 @@ def test_rays_from_inside_closed_mesh_never_leak(cl_context, rng, name, packet):
         np.testing.assert_allclose(hits.t, 1.0, atol=1e-4)
 
 
+@pytest.mark.parametrize("name", ["icosphere", "box", "torus"])
+def test_closest_t_is_the_float32_minimum_bit_for_bit(cl_context, rng, name):
+    """Both traversals return, bit for bit, the smallest t the watertight test gives over
+    all triangles (the float32 twin run on every triangle), even for rays aimed exactly at
+    vertices and edges, where neighbouring triangles are hit ulps apart: box pruning has a
+    few ulps of slack (BVH_ROBUST_FAR on the best t), so a box whose rounded entry distance
+    lies just past the best t is still opened."""
+    mesh = {"icosphere": trimesh.creation.icosphere(3), "box": trimesh.creation.box(extents=(2.0, 2.0, 2.0)),
+            "torus": trimesh.creation.torus(1.0, 0.4)}[name]
+    v = np.asarray(mesh.vertices, np.float32).astype(np.float64)
+    e = v[mesh.edges_unique]
+    targets = np.vstack([v, e.mean(1), e[:, 0] + rng.uniform(0, 1, (len(e), 1)) * (e[:, 1] - e[:, 0])])
+    k = max(2, 40_000 // len(targets))
+    o = np.repeat(rng.uniform(-0.9, 0.9, (k, 3)) * (2.0 if name == "torus" else 1.0), len(targets), 0)
+    d = np.tile(targets, (k, 1)) - o
+    o32, d32 = np.float32(o), np.float32(d)
+    t_ref, _, _ = closest_hit_brute_force(mesh.vertices, mesh.faces, o32, d32, dtype=np.float32)
+    b = build_bvh(mesh.vertices, mesh.faces)
+    for packet in (False, True):
+        np.testing.assert_array_equal(intersect(b, o32, d32, packet=packet).t, t_ref)
+    assert np.isfinite(t_ref).mean() > 0.5
+
+
 @pytest.mark.parametrize("packet", [False, True])
 def test_rays_in_the_plane_of_box_faces(cl_context, packet):
     """Axis-aligned rays lying in a face plane of a box (the slab test sees 0 * inf) hit
@@ -304,9 +327,17 @@ def test_structure_and_depth_bound(rng):
         _check_structure(b, m)
 
 
-def test_two_thread_build_equals_sequential(monkeypatch):
-    """Large meshes have their root subtrees built in two threads: the same trees."""
-    mesh = trimesh.creation.icosphere(5)
+@pytest.mark.parametrize("mesh", ["icosphere", "unbalanced"])
+def test_two_thread_build_equals_sequential(monkeypatch, rng, mesh):
+    """Large meshes have their root subtrees built in two threads: the same trees, also
+    when the two subtrees differ in size and depth (their levels' bin counts, which depend
+    on the whole level, must be those of the one-thread build)."""
+    if mesh == "icosphere":
+        mesh = trimesh.creation.icosphere(5)
+    else:  # a dense cluster and a small far one
+        c = np.concatenate([rng.normal(scale=0.1, size=(8000, 1, 3)), 5 + rng.normal(scale=2, size=(100, 1, 3))])
+        tri = (c + rng.normal(scale=0.02, size=(8100, 3, 3))).reshape(-1, 3)
+        mesh = trimesh.Trimesh(tri, np.arange(len(tri)).reshape(-1, 3), process=False)
     monkeypatch.setattr(bvh_mod, "PARALLEL_MIN_TRIANGLES", 10**9)
     seq = build_bvh(mesh.vertices, mesh.faces, cache=False)
     monkeypatch.setattr(bvh_mod, "PARALLEL_MIN_TRIANGLES", 1000)
@@ -351,6 +382,10 @@ def test_bad_input_names_the_value():
         build_bvh(np.zeros((3, 3)), [[0, 1, 3]])
     with pytest.raises(ValueError, match=r"\(M, 3\)"):
         build_bvh(np.zeros((3, 3)), [[0, 1]])
+    b = build_bvh(np.eye(3), [[0, 1, 2]])
+    for bad in (-1e-3, np.nan):
+        with pytest.raises(ValueError, match=r"t_min must be >= 0, got"):
+            intersect(b, [[0, 0, 0]], [[1, 1, 1]], t_min=bad)
 
 
 # ---------------------------------------------------------------------------- packets
@@ -359,14 +394,14 @@ CL_DIR = str(Path(__file__).parent / "cl")
 
 
 def check_packet_equals_scalar(vertices, faces, o, d, packet_hits, scalar_hits):
-    """Lane by lane the scalar answer: the same triangle, t and barycentrics bit for bit,
-    except near-ties: rays through a shared vertex or edge hit several triangles at t a
-    few ulps apart, and which of them each traversal order keeps may differ (a box whose
-    rounded entry distance exceeds the best t so far is skipped, though a triangle in it
-    may be hit an ulp nearer). There the packet's triangle must be a float32 hit at
-    exactly its t, within 4 ulps of the scalar t. Returns the number of such lanes."""
+    """Lane by lane the single-ray answer: t bit for bit, and the same triangle and
+    barycentrics except at exact ties: rays through a shared vertex or edge can hit two
+    triangles at the same float32 t, and each traversal order keeps the first it meets.
+    There the packet's triangle must be a float32 hit at exactly that t. Returns the
+    number of such lanes."""
     np.testing.assert_array_equal(packet_hits.hit, scalar_hits.hit)
-    same = (packet_hits.triangle == scalar_hits.triangle) & (packet_hits.t == scalar_hits.t)
+    np.testing.assert_array_equal(packet_hits.t, scalar_hits.t)
+    same = packet_hits.triangle == scalar_hits.triangle
     np.testing.assert_array_equal(packet_hits.barycentric[same], scalar_hits.barycentric[same])
     tie = ~same
     if tie.any():
@@ -376,8 +411,6 @@ def check_packet_equals_scalar(vertices, faces, o, d, packet_hits, scalar_hits):
                                              v[f[:, 2]], dtype=np.float32)
         assert hit.all()
         np.testing.assert_array_equal(t32, np.float32(packet_hits.t[tie]))
-        ulp = np.spacing(np.float32(scalar_hits.t[tie])).astype(np.float64)
-        assert np.all(np.abs(packet_hits.t[tie] - scalar_hits.t[tie]) <= 4 * ulp)
     return int(tie.sum())
 
 

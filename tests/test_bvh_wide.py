@@ -140,6 +140,28 @@ def test_greedy_collapse_falls_back_to_fixed_when_its_stack_is_too_deep():
     np.testing.assert_allclose(hits.t[same], t_ref[same], rtol=1e-5)
 
 
+@pytest.mark.parametrize("leaf_max", [1, 15])
+def test_leaves_of_one_and_of_two_blocks(cl_context, rng, leaf_max):
+    """Leaves of up to 15 triangles span two blocks (the builder's 8 fit one): the kernel
+    walks them block by block; one-triangle leaves make the deepest wide tree. Same t as
+    the binary tree's packets, bit for bit, and the same occlusion."""
+    mesh = trimesh.creation.icosphere(4)
+    b = build_bvh(mesh.vertices, mesh.faces, cache=False)
+    tree, triangles = binary_tree(mesh.vertices, mesh.faces)
+    b.wide, b.leaf_blocks, _ = collapse_wide(tree, triangles, leaf_max=leaf_max)
+    b._device.clear()
+    counts = (~b.wide["child"][b.wide["child"] < 0]) & 15
+    binary_max = tree["count"][tree["left"] < 0].max()  # SAH leaves are not split further
+    assert counts.max() == (binary_max if leaf_max == 1 else 15) and (leaf_max == 1 or binary_max <= LEAF_WIDTH)
+    o = rng.uniform(-0.6, 0.6, (40_000, 3))
+    d = rng.normal(size=(40_000, 3))
+    np.testing.assert_array_equal(intersect(b, o, d).t, intersect(b, o, d, packet=True).t)
+    t_max = rng.uniform(0.0, 1.5, len(o))
+    occluded = intersect(b, o, d, any_hit=True, t_max=t_max).hit
+    np.testing.assert_array_equal(occluded, intersect(b, o, d, any_hit=True, t_max=t_max, packet=True).hit)
+    assert 0.2 < occluded.mean() < 0.9
+
+
 def test_stack_budget_too_small_is_an_error(monkeypatch):
     tree, triangles = binary_tree(*meshes()["icosphere"])
     monkeypatch.setattr(bvh_wide, "BVH_WIDE_STACK_SIZE", 3)
@@ -187,12 +209,15 @@ def test_leaf_block_test_equals_scalar_triangle_test(cl_context, rng):
     lanes = np.zeros((n, 2), np.int32)
     res = np.zeros((n, 2, 3), np.float32)
     bl, br = cl.Buffer(ctx, mf.WRITE_ONLY, lanes.nbytes), cl.Buffer(ctx, mf.WRITE_ONLY, res.nbytes)
-    kernel(prg, "test_leaf_block")(queue, (n,), None, *bufs, np.float32(0), np.float32(np.inf), bl, br)
-    cl.enqueue_copy(queue, lanes, bl)
-    cl.enqueue_copy(queue, res, br)
-    queue.finish()
-    np.testing.assert_array_equal(lanes[:, 0], lanes[:, 1])
-    np.testing.assert_array_equal(res[:, 0], res[:, 1])
+    for t_min, t_max in ((0.3, 1.0), (0.0, np.inf)):  # a window that cuts hits off, and the whole ray
+        kernel(prg, "test_leaf_block")(queue, (n,), None, *bufs, np.float32(t_min), np.float32(t_max), bl, br)
+        cl.enqueue_copy(queue, lanes, bl)
+        cl.enqueue_copy(queue, res, br)
+        queue.finish()
+        np.testing.assert_array_equal(lanes[:, 0], lanes[:, 1])
+        np.testing.assert_array_equal(res[:, 0], res[:, 1])
+        hit = lanes[:, 0] >= 0
+        assert np.all((res[hit, 0, 0] > t_min) & (res[hit, 0, 0] < t_max))
     assert np.all(lanes[:, 0] < count)
     hit = lanes[:, 0] >= 0
     assert 0.5 < hit.mean() < 0.95
