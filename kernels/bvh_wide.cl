@@ -183,15 +183,45 @@ inline void bvh_wide_prefetch(__global const BvhWideNode* nodes, __global const 
     }
 }
 
-inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks, float3 org,
-                                 float3 dir, float t_min, float t_max, BvhHit* hit)
+/* *hit set to a miss, and the ray's traversal constants; false when nothing can be hit
+   (no ray, or an empty (t_min, t_max)). */
+inline bool bvh_wide_start(float3 org, float3 dir, float t_min, float t_max, BvhWideRay* ray, BvhHit* hit)
 {
     hit->t = INFINITY;
     hit->triangle = -1;
     hit->u = 0.0f;
     hit->v = 0.0f;
+    return bvh_wide_ray(org, dir, ray) && t_max > t_min;
+}
+
+/* The nearest hit with t_min < t < t_max among the triangles of leaf `ref` (a block at a
+   time, each block's search bounded by the hits before it): written to *hit (t, face,
+   barycentrics) if there is one. Returns whether there is. */
+inline bool bvh_wide_leaf(__global const BvhLeafBlock* blocks, int ref, const WatertightRay* w, float t_min,
+                          float t_max, BvhHit* hit)
+{
+    const int leaf = ~ref;
+    int blk = leaf >> BVH_LEAF_COUNT_BITS;
+    bool found = false;
+    for (int left = leaf & ((1 << BVH_LEAF_COUNT_BITS) - 1); left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
+        float t, b1, b2;
+        int lane = intersect_block_watertight(w, &blocks[blk], left, t_min, t_max, &t, &b1, &b2);
+        if (lane >= 0) {
+            hit->t = t_max = t;
+            hit->triangle = blocks[blk].face[lane];
+            hit->u = b1;
+            hit->v = b2;
+            found = true;
+        }
+    }
+    return found;
+}
+
+inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks, float3 org,
+                                 float3 dir, float t_min, float t_max, BvhHit* hit)
+{
     BvhWideRay ray;
-    if (!bvh_wide_ray(org, dir, &ray) || !(t_max > t_min))
+    if (!bvh_wide_start(org, dir, t_min, t_max, &ray, hit))
         return false;
     float t_best = t_max;
     int stack_ref[BVH_WIDE_STACK_SIZE];
@@ -258,19 +288,8 @@ inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global con
                 ref = stack_ref[sp];
                 continue;
             }
-        } else {
-            const int leaf = ~ref;
-            int blk = leaf >> BVH_LEAF_COUNT_BITS;
-            for (int left = leaf & ((1 << BVH_LEAF_COUNT_BITS) - 1); left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
-                float t, b1, b2;
-                int lane = intersect_block_watertight(&ray.w, &blocks[blk], left, t_min, t_best, &t, &b1, &b2);
-                if (lane >= 0) {
-                    t_best = t;
-                    hit->triangle = blocks[blk].face[lane];
-                    hit->u = b1;
-                    hit->v = b2;
-                }
-            }
+        } else if (bvh_wide_leaf(blocks, ref, &ray.w, t_min, t_best, hit)) {
+            t_best = hit->t;
         }
         /* pop the next entry still in front of the best hit */
         bool found = false;
@@ -285,8 +304,6 @@ inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global con
         if (!found)
             break;
     }
-    if (hit->triangle >= 0)
-        hit->t = t_best;
     return hit->triangle >= 0;
 }
 
@@ -294,12 +311,8 @@ inline bool bvh_wide_closest_hit(__global const BvhWideNode* nodes, __global con
 inline bool bvh_wide_any_hit(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks, float3 org,
                              float3 dir, float t_min, float t_max, BvhHit* hit)
 {
-    hit->t = INFINITY;
-    hit->triangle = -1;
-    hit->u = 0.0f;
-    hit->v = 0.0f;
     BvhWideRay ray;
-    if (!bvh_wide_ray(org, dir, &ray) || !(t_max > t_min))
+    if (!bvh_wide_start(org, dir, t_min, t_max, &ray, hit))
         return false;
     int stack_ref[BVH_WIDE_STACK_SIZE];
     int sp = 0;
@@ -318,20 +331,8 @@ inline bool bvh_wide_any_hit(__global const BvhWideNode* nodes, __global const B
                     bits &= bits - 1;
                 } while (bits);
             }
-        } else {
-            const int leaf = ~ref;
-            int blk = leaf >> BVH_LEAF_COUNT_BITS;
-            for (int left = leaf & ((1 << BVH_LEAF_COUNT_BITS) - 1); left > 0; left -= BVH_LEAF_WIDTH, ++blk) {
-                float t, b1, b2;
-                int lane = intersect_block_watertight(&ray.w, &blocks[blk], left, t_min, t_max, &t, &b1, &b2);
-                if (lane >= 0) {
-                    hit->t = t;
-                    hit->triangle = blocks[blk].face[lane];
-                    hit->u = b1;
-                    hit->v = b2;
-                    return true;
-                }
-            }
+        } else if (bvh_wide_leaf(blocks, ref, &ray.w, t_min, t_max, hit)) {
+            return true;
         }
         if (sp == 0)
             return false;
