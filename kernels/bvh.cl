@@ -336,9 +336,10 @@ inline void bvh_store_packet(int base, int n, floatP t, intP triangle, floatP u,
     }
 }
 
-__kernel void bvh_closest_hit_packets(__global const BvhNode* nodes, __global const BvhTriangle* tris,
-                                      __global const float* origins, __global const float* directions,
-                                      __global const float* t_max, float t_min, int n, __global BvhHit* hits)
+/* The packet kernels' body: closest hit, or any hit (with the hit found). */
+inline void bvh_packets(bool any_hit, __global const BvhNode* nodes, __global const BvhTriangle* tris,
+                        __global const float* origins, __global const float* directions, __global const float* t_max,
+                        float t_min, int n, __global BvhHit* hits)
 {
     int base = get_global_id(0) * PACKET_WIDTH;
     if (base >= n)
@@ -347,23 +348,25 @@ __kernel void bvh_closest_hit_packets(__global const BvhNode* nodes, __global co
     floatP tmax, t, u, v;
     intP tri;
     intP active = bvh_load_packet(base, n, origins, directions, t_max, &o, &d, &tmax);
-    bvh_closest_hit_packet(nodes, tris, o, d, active, (floatP)(t_min), tmax, &t, &tri, &u, &v);
+    if (any_hit)
+        bvh_any_hit_packet_hits(nodes, tris, o, d, active, (floatP)(t_min), tmax, &t, &tri, &u, &v);
+    else
+        bvh_closest_hit_packet(nodes, tris, o, d, active, (floatP)(t_min), tmax, &t, &tri, &u, &v);
     bvh_store_packet(base, n, t, tri, u, v, hits);
+}
+
+__kernel void bvh_closest_hit_packets(__global const BvhNode* nodes, __global const BvhTriangle* tris,
+                                      __global const float* origins, __global const float* directions,
+                                      __global const float* t_max, float t_min, int n, __global BvhHit* hits)
+{
+    bvh_packets(false, nodes, tris, origins, directions, t_max, t_min, n, hits);
 }
 
 __kernel void bvh_any_hit_packets(__global const BvhNode* nodes, __global const BvhTriangle* tris,
                                   __global const float* origins, __global const float* directions,
                                   __global const float* t_max, float t_min, int n, __global BvhHit* hits)
 {
-    int base = get_global_id(0) * PACKET_WIDTH;
-    if (base >= n)
-        return;
-    vec3P o, d;
-    floatP tmax, t, u, v;
-    intP tri;
-    intP active = bvh_load_packet(base, n, origins, directions, t_max, &o, &d, &tmax);
-    bvh_any_hit_packet_hits(nodes, tris, o, d, active, (floatP)(t_min), tmax, &t, &tri, &u, &v);
-    bvh_store_packet(base, n, t, tri, u, v, hits);
+    bvh_packets(true, nodes, tris, origins, directions, t_max, t_min, n, hits);
 }
 
 #endif

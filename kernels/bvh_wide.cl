@@ -343,28 +343,33 @@ inline bool bvh_wide_any_hit(__global const BvhWideNode* nodes, __global const B
 /* One work-item per ray: origins, directions are n x 3 floats, t_max one per ray; the
    results BvhHit {t, triangle (index in the caller's faces), u, v (barycentrics of the
    face's 2nd and 3rd vertices)}, t = INFINITY and triangle = -1 on a miss. */
-__kernel void bvh_wide_closest_hit_rays(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks,
-                                        __global const float* origins, __global const float* directions,
-                                        __global const float* t_max, float t_min, int n, __global BvhHit* hits)
+inline void bvh_wide_rays(bool any_hit, __global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks,
+                          __global const float* origins, __global const float* directions,
+                          __global const float* t_max, float t_min, int n, __global BvhHit* hits)
 {
     int i = get_global_id(0);
     if (i >= n)
         return;
     BvhHit h;
-    bvh_wide_closest_hit(nodes, blocks, vload3(i, origins), vload3(i, directions), t_min, t_max[i], &h);
+    if (any_hit)
+        bvh_wide_any_hit(nodes, blocks, vload3(i, origins), vload3(i, directions), t_min, t_max[i], &h);
+    else
+        bvh_wide_closest_hit(nodes, blocks, vload3(i, origins), vload3(i, directions), t_min, t_max[i], &h);
     hits[i] = h;
+}
+
+__kernel void bvh_wide_closest_hit_rays(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks,
+                                        __global const float* origins, __global const float* directions,
+                                        __global const float* t_max, float t_min, int n, __global BvhHit* hits)
+{
+    bvh_wide_rays(false, nodes, blocks, origins, directions, t_max, t_min, n, hits);
 }
 
 __kernel void bvh_wide_any_hit_rays(__global const BvhWideNode* nodes, __global const BvhLeafBlock* blocks,
                                     __global const float* origins, __global const float* directions,
                                     __global const float* t_max, float t_min, int n, __global BvhHit* hits)
 {
-    int i = get_global_id(0);
-    if (i >= n)
-        return;
-    BvhHit h;
-    bvh_wide_any_hit(nodes, blocks, vload3(i, origins), vload3(i, directions), t_min, t_max[i], &h);
-    hits[i] = h;
+    bvh_wide_rays(true, nodes, blocks, origins, directions, t_max, t_min, n, hits);
 }
 
 #endif
