@@ -16,6 +16,7 @@ from .paraxial import analyse
 START_Z_MM = -2.0   # rays start on this plane in front of the cornea
 NEWTON_STEPS = 25
 STEP_MM = 1e-6
+CONVERGED_MM = 1e-14   # stop-plane error (mm) at which a ray stops iterating (within ~1e-14 of 25 steps)
 
 
 def field_direction(field_deg):
@@ -62,17 +63,25 @@ def aim(model, direction, stop_points):
     par = analyse(model)
     m = par.entrance_pupil.diameter_mm / (2 * stop.semi_diameter_mm)
     ep = np.column_stack([target * m, np.full(n, par.entrance_pupil.z_mm)])
-    xy = (ep - d * ((par.entrance_pupil.z_mm - START_Z_MM) / d[:, 2])[:, None])[:, :2]
+    xy = (ep - d * ((par.entrance_pupil.z_mm - START_Z_MM) / d[:, 2])[:, None])[:, :2].copy()
 
-    def crossing(xy):
-        o = np.column_stack([xy, np.full(n, START_Z_MM)])
-        return _stop_crossing(front, z_stop, o, d)
+    def crossing(xy, rows):
+        o = np.column_stack([xy, np.full(len(rows), START_Z_MM)])
+        return _stop_crossing(front, z_stop, o, d[rows])
 
+    # Newton's method, each ray until it meets its stop point to CONVERGED_MM (quadratic
+    # convergence: one more step would move it by ~1e-16 mm); a ray that does not converge
+    # (it misses a surface, or lies beyond the reachable pupil) takes every NEWTON_STEPS.
+    live = np.arange(n)
     for _ in range(NEWTON_STEPS):
-        f, _ = crossing(xy)
-        err = f - target
-        fx, _ = crossing(xy + [STEP_MM, 0.0])
-        fy, _ = crossing(xy + [0.0, STEP_MM])
+        f, ok = crossing(xy[live], live)
+        err = f - target[live]
+        done = ok & (np.max(np.abs(err), axis=-1) < CONVERGED_MM)
+        live, err, f = live[~done], err[~done], f[~done]
+        if not len(live):
+            break
+        fx, _ = crossing(xy[live] + [STEP_MM, 0.0], live)
+        fy, _ = crossing(xy[live] + [0.0, STEP_MM], live)
         J = np.stack([(fx - f) / STEP_MM, (fy - f) / STEP_MM], axis=-1)  # J[:, i, j] = d f_i / d xy_j
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         det = np.where(np.abs(det) > 1e-12, det, 1e-12)
@@ -80,7 +89,7 @@ def aim(model, direction, stop_points):
         dy = (-J[:, 1, 0] * err[:, 0] + J[:, 0, 0] * err[:, 1]) / det
         step = np.stack([dx, dy], axis=-1)
         step = np.where(np.isfinite(step), step, 0.0)
-        xy = xy - np.clip(step, -2.0, 2.0)
-    f, ok = crossing(xy)
+        xy[live] = xy[live] - np.clip(step, -2.0, 2.0)
+    f, ok = crossing(xy, np.arange(n))
     converged = ok & (np.linalg.norm(f - target, axis=-1) < 1e-7)
     return np.column_stack([xy, np.full(n, START_Z_MM)]), converged

@@ -56,7 +56,7 @@ import numpy as np
 
 from . import psf
 from .psf_kick import KickTableError
-from .wavefront import FieldWavefront, model_at_wavelength
+from .wavefront import FieldWavefront, field_wavefront, model_at_wavelength
 
 MTF_TOLERANCE = 0.05             # contrast
 EE50_TOLERANCE = 0.05            # relative
@@ -120,7 +120,7 @@ def blur_ratios(model, field_deg: float, vergences_D, wavelength_nm=None, geomet
 
     from . import mtf, psf_kick
 
-    fw = FieldWavefront(model, field_deg, wavelength_nm)
+    fw = field_wavefront(model, field_deg, wavelength_nm)      # shared with the PSF-kick tables of its zone
     grid = psf_kick._pupil_samples(fw, list(vergences_D), pupil_samples)
     n_fft = scipy.fft.next_fast_len(2 * grid.samples)
     limit = psf.compute(grid.without_aberration(), n_fft)

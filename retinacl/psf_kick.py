@@ -87,7 +87,7 @@ from .eye_trace import trace_reference
 from .resources import cache_dir
 from .retina import RetinaGeometry
 from .status import Status
-from .wavefront import FieldError, FieldWavefront, model_at_wavelength
+from .wavefront import FieldError, FieldWavefront, field_wavefront, model_at_wavelength
 
 FORMAT_VERSION = 1
 DEFAULT_SIZE = 96          # cells per axis: the Airy ring of the sampled offsets within 0.2 % (64: 1.4 %)
@@ -266,7 +266,7 @@ def build_zone(model, field_deg: float, wavelength_nm: float, vergences_D, size:
     """Tables of one zone and band at every vergence (see the module docstring)."""
     import scipy.fft  # here, not at import: it costs every retinacl start ~0.2 s
     t0 = time.perf_counter()
-    fw = FieldWavefront(model, field_deg, wavelength_nm)
+    fw = field_wavefront(model, field_deg, wavelength_nm)      # shared with the diffraction rule of its zone
     vergences = np.asarray(vergences_D, dtype=np.float64)
     grid0 = _pupil_samples(fw, vergences, pupil_samples)
     n_fft = scipy.fft.next_fast_len(2 * grid0.samples)

@@ -171,6 +171,7 @@ class FieldWavefront:
         self.axis_y = y / np.linalg.norm(y)
         self._opl_chief = 0.0
         self._opl_chief = -float(self.rays_at_entrance([[0.0, 0.0]]).opd_mm[0])
+        self._memo: dict = {}     # rim(n) and pupil_grid(samples): traced once per instance (read-only results)
 
     # -------------------------------------------------------------- tracing
     def _refer(self, res, surfaces):
@@ -292,9 +293,11 @@ class FieldWavefront:
 
     # -------------------------------------------------------------- pupil
     def rim(self, n: int = 64) -> Rays:
-        """Rays through the iris edge."""
-        phi = 2 * np.pi * np.arange(n) / n
-        return self.rays_at_iris(np.stack([np.cos(phi), np.sin(phi)], axis=-1) * (1 - 1e-12))
+        """Rays through the iris edge (traced once per instance and n)."""
+        if ("rim", n) not in self._memo:
+            phi = 2 * np.pi * np.arange(n) / n
+            self._memo["rim", n] = self.rays_at_iris(np.stack([np.cos(phi), np.sin(phi)], axis=-1) * (1 - 1e-12))
+        return self._memo["rim", n]
 
     def exit_pupil(self, rim: Rays | None = None) -> dict:
         """The real exit pupil of this field on the reference sphere: semi-axes (mm) along the
@@ -326,6 +329,13 @@ class FieldWavefront:
         the square root of its start-plane irradiance, ``start_irradiance``)."""
         if samples < 8:
             raise FieldError(f"pupil grid of {samples} samples: use at least 8")
+        if like is None:
+            if ("grid", samples) not in self._memo:
+                self._memo["grid", samples] = self._pupil_grid(samples, None)
+            return self._memo["grid", samples]
+        return self._pupil_grid(samples, like)
+
+    def _pupil_grid(self, samples: int, like: "PupilGrid | None") -> "PupilGrid":
         rim = self.rim()
         if not rim.ok.any():
             raise FieldError(f"field {self.field_deg:g} deg: no ray through the iris edge reaches the retina")
@@ -386,6 +396,29 @@ class FieldWavefront:
                          opd_mm=grid_w.reshape(shape), inside=grid_in.reshape(shape),
                          wavelength_nm=self.wavelength_nm, n_image=self.n_image, field_deg=self.field_deg,
                          entrance_mm=grid_p.reshape(shape + (2,)), object_vergence_D=self.object_vergence_D)
+
+
+def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
+                    object_vergence_D: float = 0.0) -> FieldWavefront:
+    """``FieldWavefront(...)``, shared within the process per eye configuration (its float64
+    surfaces at the wavelength and its source), field and object vergence, with its rim and
+    pupil grids: a render's diffraction rule and its PSF-kick tables trace the same zones
+    (the chief ray, the rim and a pupil grid, ~0.15 s a zone). Its results are read, never
+    written, by their users; the LRU keeps the last FIELD_MEMO_SIZE."""
+    m = model_at_wavelength(model, wavelength_nm)
+    key = (m.source, m.surface_array(float64=True).tobytes(), float(m.wavelength_nm), float(field_deg),
+           float(object_vergence_D))
+    fw = _FIELD_MEMO.pop(key, None)
+    if fw is None:
+        fw = FieldWavefront(m, field_deg, None, object_vergence_D)
+    _FIELD_MEMO[key] = fw                 # most recently used last
+    while len(_FIELD_MEMO) > FIELD_MEMO_SIZE:
+        del _FIELD_MEMO[next(iter(_FIELD_MEMO))]
+    return fw
+
+
+FIELD_MEMO_SIZE = 32
+_FIELD_MEMO: dict = {}
 
 
 @dataclass
