@@ -16,6 +16,7 @@ from .paraxial import analyse
 START_Z_MM = -2.0   # rays start on this plane in front of the cornea
 NEWTON_STEPS = 25
 STEP_MM = 1e-6
+HOPELESS_STEPS = 3     # consecutive failed traces after which a ray is given up (not converged)
 CONVERGED_MM = 1e-14   # stop-plane error (mm) at which a ray stops iterating (within ~1e-14 of 25 steps)
 
 
@@ -70,13 +71,16 @@ def aim(model, direction, stop_points):
         return _stop_crossing(front, z_stop, o, d[rows])
 
     # Newton's method, each ray until it meets its stop point to CONVERGED_MM (quadratic
-    # convergence: one more step would move it by ~1e-16 mm); a ray that does not converge
-    # (it misses a surface, or lies beyond the reachable pupil) takes every NEWTON_STEPS.
+    # convergence: one more step would move it by ~1e-16 mm), or until its trace has failed
+    # HOPELESS_STEPS steps in a row (it misses a surface or meets TIR: beyond the reachable
+    # pupil or field, as at the chief-ray table's edge, where it once took all NEWTON_STEPS).
     live = np.arange(n)
+    failed = np.zeros(n, np.int64)        # consecutive steps without a traced crossing
     for _ in range(NEWTON_STEPS):
         f, ok = crossing(xy[live], live)
         err = f - target[live]
-        done = ok & (np.max(np.abs(err), axis=-1) < CONVERGED_MM)
+        failed[live] = np.where(ok, 0, failed[live] + 1)
+        done = (ok & (np.max(np.abs(err), axis=-1) < CONVERGED_MM)) | (failed[live] >= HOPELESS_STEPS)
         live, err, f = live[~done], err[~done], f[~done]
         if not len(live):
             break

@@ -54,6 +54,7 @@ import math
 
 import numpy as np
 
+from .blas_threads import single_threaded_blas
 from . import psf
 from .psf_kick import KickTableError
 from .wavefront import FieldWavefront, field_wavefront, model_at_wavelength
@@ -113,6 +114,7 @@ def blur_ratio(model, field_deg: float, wavelength_nm=None, object_vergence_D: f
     return blur_ratios(model, field_deg, [V], wavelength_nm, geometric, pupil_samples, max_cpd)[0]
 
 
+@single_threaded_blas()     # beside PoCL's threads (retinacl.blas_threads)
 def blur_ratios(model, field_deg: float, vergences_D, wavelength_nm=None, geometric: bool = False,
                 pupil_samples: int | None = None, max_cpd: float = DEFAULT_MAX_CPD) -> list[dict]:
     """``blur_ratio`` at several object vergences from one traced pupil grid (refocused)."""
@@ -150,8 +152,8 @@ def blur_ratios(model, field_deg: float, vergences_D, wavelength_nm=None, geomet
             intensity = wave.intensity / wave.intensity.sum()
             err = 0.0
             for points, lsf in ((x, intensity.sum(axis=0)), (y, intensity.sum(axis=1))):
-                geo = np.abs(np.exp(-2j * np.pi * np.outer(f, points)) @ wn)
-                wav = np.abs(np.exp(-2j * np.pi * np.outer(f, c)) @ lsf)
+                geo = np.abs(fourier_sums(f, points, wn))
+                wav = np.abs(fourier_sums(f, c, lsf))
                 err = max(err, float(np.max(np.abs(geo - wav))))
             out["geometric_max_mtf_error"] = err
             out["max_cpd"] = float(max_cpd)
@@ -159,6 +161,24 @@ def blur_ratios(model, field_deg: float, vergences_D, wavelength_nm=None, geomet
                                                           and abs(out["geometric_ee50_rel_error"]) > EE50_TOLERANCE))
         rows.append(out)
     return rows
+
+
+def fourier_sums(f, x, w) -> np.ndarray:
+    """sum_j w_j exp(-2 pi i f_k x_j) at equally spaced frequencies f (f[0] = 0): the powers
+    z_j^k of z_j = exp(-2 pi i (f[1] - f[0]) x_j), one complex product per point and frequency
+    instead of an exponential (rounding grows as k: ~1e-14 at k = 64)."""
+    if len(f) > 1 and not np.allclose(np.diff(f), f[1] - f[0], rtol=1e-12, atol=0.0):
+        raise ValueError("fourier_sums needs equally spaced frequencies")
+    if f[0] != 0.0:
+        raise ValueError("fourier_sums needs f[0] = 0")
+    z = np.exp(-2j * np.pi * (f[1] - f[0]) * np.asarray(x, dtype=np.float64)) if len(f) > 1 else None
+    power = np.asarray(w, dtype=np.complex128).copy()
+    out = np.empty(len(f), np.complex128)
+    for k in range(len(f)):
+        out[k] = power.sum()
+        if k + 1 < len(f):
+            power *= z
+    return out
 
 
 def geometric_spot(model, field_deg, wavelength_nm, vergence_D, fw0=None):

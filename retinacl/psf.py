@@ -82,12 +82,17 @@ class PSF:
         keep = (np.abs(KX) <= reach) & (np.abs(KY) <= reach)
         fx, fy = KX[keep] / L, KY[keep] / L
         coef = (otf[keep] * np.exp(2j * np.pi * (fx * centre[0] + fy * centre[1]))).real / L ** 2
-        f = np.hypot(fx, fy)
+        # The kernel depends on |f| only: sum the coefficients per integer |k|^2 first (a few
+        # thousand distinct values against (2 reach + 1)^2 frequencies), then one J1 per value.
+        k2 = np.rint(KX[keep] ** 2 + KY[keep] ** 2).astype(np.int64)
+        per_k2 = np.bincount(k2, weights=coef)
+        present = np.flatnonzero(np.bincount(k2))
+        c, f = per_k2[present], np.sqrt(present) / L
         zero = f == 0
         out = np.empty(len(radii))
         for i, r in enumerate(radii):
             kern = np.where(zero, np.pi * r * r, r * j1(2 * np.pi * r * f) / np.where(zero, 1.0, f))
-            out[i] = np.sum(coef * kern)
+            out[i] = np.sum(c * kern)
         return out
 
 

@@ -82,6 +82,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .blas_threads import single_threaded_blas
 from . import paraxial, psf, structs
 from .eye_trace import trace_reference
 from .resources import cache_dir
@@ -261,6 +262,7 @@ def _pupil_samples(fw: FieldWavefront, vergences, pupil_samples):
     return grid
 
 
+@single_threaded_blas()     # beside PoCL's threads (retinacl.blas_threads)
 def build_zone(model, field_deg: float, wavelength_nm: float, vergences_D, size: int = DEFAULT_SIZE,
                pupil_samples: int | None = None) -> ZoneTables:
     """Tables of one zone and band at every vergence (see the module docstring)."""

@@ -96,6 +96,11 @@ def optical_path_lengths(result, surfaces) -> np.ndarray:
     return opl
 
 
+def _subset(rays: "Rays", keep) -> "Rays":
+    """The rays where `keep`."""
+    return Rays(**{k: v[keep] for k, v in vars(rays).items()})
+
+
 @dataclass
 class Rays:
     """Rays of one field, referred to its reference sphere."""
@@ -363,8 +368,17 @@ class FieldWavefront:
         idx = np.flatnonzero(keep)
         p = guess[keep, :2]
         live = np.ones(len(p), bool)
+        iris_before = None
         for _ in range(NEWTON_STEPS):
             r0 = self.rays_at_entrance(p)
+            if iris_before is not None:
+                # Cells whose ray ends outside the iris are not traced further: after a Newton
+                # step the iris point moves less than it just did (quadratic convergence), so a
+                # ray farther outside than twice that (and 1e-3) stays outside; failed rays too.
+                moved = np.hypot(*(r0.iris - iris_before).T)
+                stay = live & r0.ok & (np.hypot(*r0.iris.T) - 1.0 <= 2.0 * moved + 1e-3)
+                idx, p, live, r0 = idx[stay], p[stay], live[stay], _subset(r0, stay)
+            iris_before = r0.iris
             rx = self.rays_at_entrance(p + [JACOBIAN_STEP, 0.0])
             ry = self.rays_at_entrance(p + [0.0, JACOBIAN_STEP])
             live &= r0.ok & rx.ok & ry.ok
