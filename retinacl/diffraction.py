@@ -192,9 +192,8 @@ def geometric_spot(model, field_deg, wavelength_nm, vergence_D, fw0=None):
     a = np.linspace(lo[0], hi[0], GEOMETRIC_RAYS)
     b = np.linspace(lo[1], hi[1], GEOMETRIC_RAYS)
     P = np.stack(np.meshgrid(a, b), -1).reshape(-1, 2)
-    rays = fw.rays_at_entrance(P)
-    keep = rays.inside
-    rel = rays.retina_point[keep] - fw.image_point
+    points, keep = fw.retina_points_at_entrance(P)
+    rel = points[keep] - fw.image_point
     return rel @ fw.axis_x, rel @ fw.axis_y, fw.start_irradiance(P[keep])
 
 

@@ -98,7 +98,8 @@ TARGET_STEP_WAVES = 0.35   # W changes by at most this between pupil samples at 
 WARP_AIRY = 0.5            # sinh-grid scale x0: this many Airy radii ...
 WARP_EE50 = 0.5            # ... or this much of the PSF's EE50 radius, whichever is larger
 N_DIRECTIONS = 128         # passing-set boundary: directions about the chief ray ...
-N_BISECT = 32              # ... and bisection steps along each
+N_BISECT = 32              # ... and bisection steps along each (done as SECTIONS-sections)
+SECTIONS = 8               # a bracket is cut into this many parts per trace
 ONE_MINUS_EPS = 1.0 - 2.0 ** -24
 
 HEADER_DTYPE = np.dtype([("n_zones", np.int32), ("n_vergences", np.int32), ("n_bands", np.int32),
@@ -209,15 +210,16 @@ def passing_solid_angle(fw: FieldWavefront, n_dir: int = N_DIRECTIONS, n_bisect:
     u = np.stack([np.cos(phi), np.sin(phi)], -1)
 
     def passes(r):
-        ab = c0 + r[:, None] * u
+        """Whether the ray at radius r[i, ...] along direction i leaves the eye (r's shape)."""
+        ab = (c0 + r.reshape(n_dir, -1)[..., None] * u[:, None, :]).reshape(-1, 2)
         s2 = np.sum(ab * ab, axis=-1)
         ok = s2 < 1.0
         d = (-ab[:, :1] * fw.axis_x - ab[:, 1:] * fw.axis_y
              + np.sqrt(np.maximum(1.0 - s2, 0.0))[:, None] * fw.normal)
         res = trace_reference(surfaces, np.broadcast_to(fw.image_point, d.shape), d, reverse=True)
-        return ok & (res.status == Status.OK)
+        return (ok & (res.status == Status.OK)).reshape(r.shape)
 
-    if not passes(np.zeros(1))[0]:
+    if not passes(np.zeros((n_dir, 1)))[0, 0]:
         raise FieldError(f"field {fw.field_deg:g} deg: the chief ray's reverse trace does not leave the eye")
     lo, hi = np.zeros(n_dir), np.full(n_dir, 0.05)
     for _ in range(20):
@@ -225,10 +227,16 @@ def passing_solid_angle(fw: FieldWavefront, n_dir: int = N_DIRECTIONS, n_bisect:
         if not ok.any():
             break
         lo, hi = np.where(ok, hi, lo), np.where(ok, hi * 2.0, hi)
-    for _ in range(n_bisect):
-        mid = 0.5 * (lo + hi)
-        ok = passes(mid)
-        lo, hi = np.where(ok, mid, lo), np.where(ok, hi, mid)
+    # n_bisect halvings of each bracket, SECTIONS - 1 radii a trace (each trace costs about as
+    # much for 128 rays as for 900: numpy's per-call overhead): the bracket's first failing radius
+    frac = np.arange(1, SECTIONS) / SECTIONS
+    for _ in range(math.ceil(n_bisect / math.log2(SECTIONS))):
+        r = lo[:, None] + (hi - lo)[:, None] * frac
+        ok = passes(r)
+        first_fail = np.where(ok.all(axis=1), len(frac), np.argmin(ok, axis=1))
+        rows = np.arange(n_dir)
+        lo = np.where(first_fail > 0, r[rows, np.maximum(first_fail - 1, 0)], lo)
+        hi = np.where(first_fail < len(frac), r[rows, np.minimum(first_fail, len(frac) - 1)], hi)
     r = 0.5 * (lo + hi)
     return float(0.5 * np.sum(r * r) * 2 * np.pi / n_dir)
 

@@ -137,6 +137,7 @@ class FieldWavefront:
         self.stop_centre = np.array(self.model.stop.decentration_mm, dtype=np.float64)
         # The iris is opened for tracing (rays just outside it are traced for derivatives and
         # the pupil grid's edge); `Rays.inside` applies it from the recorded crossing.
+        self.real_surfaces = surfaces
         self.surfaces = surfaces.copy()
         self.surfaces["semi_diameter2"][self.i_stop] = np.inf
         self.n_image = float(surfaces["n_before"][-1])
@@ -213,6 +214,19 @@ class FieldWavefront:
         """Rays through points p (N, 2) of the start plane (mm from the chief ray, OSA orientation)."""
         p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
         return self._trace(self.start + np.outer(-p[:, 0], self.e1) + np.outer(p[:, 1], self.e2))
+
+    def retina_points_at_entrance(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """(retina points (N, 3), passes) of the rays through start-plane points p (N, 2): a
+        trace through the real iris, without the path, OPL and reference sphere of
+        ``rays_at_entrance`` (the geometric spot's rays; ~30 % of its cost)."""
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
+        origins = self.start + np.outer(-p[:, 0], self.e1) + np.outer(p[:, 1], self.e2)
+        if self.source_point is None:
+            directions = np.broadcast_to(self.direction, origins.shape)
+        else:
+            directions = origins - self.source_point
+        res = trace_reference(self.real_surfaces, origins, directions)
+        return res.position, res.status == Status.OK
 
     def start_irradiance(self, p) -> np.ndarray:
         """Relative irradiance of the incoming wave on the start plane at points p (N, 2): 1
@@ -368,7 +382,7 @@ class FieldWavefront:
         idx = np.flatnonzero(keep)
         p = guess[keep, :2]
         live = np.ones(len(p), bool)
-        iris_before = None
+        iris_before, det, final = None, None, None
         for _ in range(NEWTON_STEPS):
             r0 = self.rays_at_entrance(p)
             if iris_before is not None:
@@ -377,7 +391,13 @@ class FieldWavefront:
                 # ray farther outside than twice that (and 1e-3) stays outside; failed rays too.
                 moved = np.hypot(*(r0.iris - iris_before).T)
                 stay = live & r0.ok & (np.hypot(*r0.iris.T) - 1.0 <= 2.0 * moved + 1e-3)
-                idx, p, live, r0 = idx[stay], p[stay], live[stay], _subset(r0, stay)
+                idx, p, live, det, r0 = idx[stay], p[stay], live[stay], det[stay], _subset(r0, stay)
+                err = r0.cosines - target[idx]
+                if np.max(np.abs(err[live]), initial=0.0) < 1e-10 * step:
+                    # converged: the amplitude keeps the last step's Jacobian (taken ~1e-6 of a
+                    # cell away, far inside its own finite-difference error, JACOBIAN_STEP)
+                    final = r0
+                    break
             iris_before = r0.iris
             rx = self.rays_at_entrance(p + [JACOBIAN_STEP, 0.0])
             ry = self.rays_at_entrance(p + [0.0, JACOBIAN_STEP])
@@ -389,9 +409,8 @@ class FieldWavefront:
             dp = np.stack([J[:, 1, 1] * err[:, 0] - J[:, 0, 1] * err[:, 1],
                            -J[:, 1, 0] * err[:, 0] + J[:, 0, 0] * err[:, 1]], axis=-1) / det[:, None]
             p = p - np.where(live[:, None], dp, 0.0)
-            if np.max(np.abs(err[live]), initial=0.0) < 1e-10 * step:
-                break
-        final = self.rays_at_entrance(p)
+        if final is None:
+            final = self.rays_at_entrance(p)
         miss = np.max(np.abs(final.cosines - target[idx]), axis=-1)
         inside = live & final.inside & (miss < 1e-6 * step)
         gamma = np.abs((self.image_point - final.sphere_point) / self.radius_mm @ self.normal)
