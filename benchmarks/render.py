@@ -15,7 +15,9 @@
    from the image's metadata.
 4. Start-up of the default `retinacl render`: cold A (retinacl's caches and PoCL's kernel
    cache empty: POCL_CACHE_DIR set to an empty folder), cold B (retinacl's caches empty,
-   PoCL's warm), warm; the host overhead is the process's wall time less the kernel time.
+   PoCL's warm), warm; then a new eye configuration with every other cache warm (--pupil 3.5,
+   --accommodation 0.5: what changing them costs) and the warm render with diffraction off
+   (what the effect costs); the host overhead is the process's wall time less the kernel time.
    (Python's own bytecode cache is left as the environment has it: PYTHONDONTWRITEBYTECODE
    makes every start recompile retinacl's modules, ~0.1 s.)
 5. Pupil samples blocked (directions the sampler draws that do not leave the eye), by
@@ -160,6 +162,12 @@ def startup(repeats):
         warm_env = dict(base, RETINACL_CACHE_DIR=cache + "/b")
         warm = [timed_cli([], warm_env) for _ in range(repeats)]
         rows["warm"] = min(warm, key=lambda r: r["wall_seconds"])
+        # a new eye configuration, every other cache warm (what changing the pupil or the
+        # accommodation costs), and the warm render without diffraction (what the effect costs)
+        rows["new_pupil_3.5mm"] = timed_cli(["--pupil", "3.5"], warm_env)
+        rows["new_accommodation_0.5D"] = timed_cli(["--accommodation", "0.5"], warm_env)
+        off = [timed_cli(["--effect", "diffraction=off"], warm_env) for _ in range(repeats)]
+        rows["warm_diffraction_off"] = min(off, key=lambda r: r["wall_seconds"])
     return rows
 
 

@@ -25,7 +25,11 @@ from .resources import kernels_dir
 from .structs import c_header
 
 
-QUICK_BUILD_S = 0.5   # a source build faster than this was answered by PoCL's cache
+# A source build faster than this was answered by PoCL's cache (then handing out its binary
+# costs ~1 ms). Measured on this 2-core machine: cache hits 0.05 s; real compiles of the
+# smallest programs 0.37-0.58 s (bvh_wide.cl, pupil_region.cl), after which the binary costs
+# 0.5-1.3 s more (PoCL compiles every kernel for it): at 0.5 s those were paid on a cold start.
+QUICK_BUILD_S = 0.15
 
 
 class DeviceError(RuntimeError):

@@ -182,8 +182,11 @@ def integral_r2(residual, psi_step):
     n, n_psi = residual.shape
     m = 8
     t = np.linspace(0.0, 1.0, m + 1)
-    psi = (np.arange(n_psi - 1)[:, None] + t[None, :]) * psi_step          # (n_psi - 1, m + 1)
-    r2 = catmull_rom(rows[:, None, None, :], psi[None], psi_step) ** 2     # (n, n_psi - 1, m + 1)
+    # catmull_rom at the m + 1 points of each knot interval: fixed weights of its four knots
+    weights = 0.5 * np.stack([-t + 2 * t ** 2 - t ** 3, 2 - 5 * t ** 2 + 3 * t ** 3, t + 4 * t ** 2 - 3 * t ** 3,
+                              t ** 3 - t ** 2])                               # (4, m + 1)
+    r = sum(rows[:, j:j + n_psi - 1, None] * weights[j] for j in range(4))   # (n, n_psi - 1, m + 1)
+    r2 = r * r
     w = np.ones(m + 1)
     w[1:-1:2], w[2:-1:2] = 4.0, 2.0
     return np.sum(r2 @ w, axis=1) * (psi_step / m) / 3.0
