@@ -92,6 +92,7 @@ from .wavefront import FieldError, FieldWavefront, field_wavefront, model_at_wav
 
 FORMAT_VERSION = 1
 DEFAULT_SIZE = 96          # cells per axis: the Airy ring of the sampled offsets within 0.2 % (64: 1.4 %)
+PUPIL_SAMPLES_STEP = 16   # pupil sample counts above the minimum are multiples of this
 MIN_PUPIL_SAMPLES = 64     # FFT window >= ~45 Airy radii: the Airy tail beyond it (0.7 %) folds back inside
 MAX_PUPIL_SAMPLES = 512
 TARGET_STEP_WAVES = 0.35   # W changes by at most this between pupil samples at every tabulated vergence
@@ -266,7 +267,9 @@ def _pupil_samples(fw: FieldWavefront, vergences, pupil_samples):
                                  f"{max(vergences):g} D: the wavefront needs {need} pupil samples (at most "
                                  f"{MAX_PUPIL_SAMPLES}); diffraction is negligible there: leave those vergences "
                                  f"or fields out (retinacl.diffraction gives the range)")
-        n = need
+        # up to a multiple of PUPIL_SAMPLES_STEP: the rule and the tables of a zone, asking for
+        # nearby counts at their vergences, then share one grid (wavefront.field_wavefront)
+        n = min(MAX_PUPIL_SAMPLES, PUPIL_SAMPLES_STEP * math.ceil(need / PUPIL_SAMPLES_STEP))
     return grid
 
 
