@@ -548,10 +548,13 @@ def _build(v: np.ndarray, f: np.ndarray) -> Bvh:
 
 # ---------------------------------------------------------------------------- cast
 
+BVH_PROGRAM = (("bvh_wide.cl",), {"BVH_ANY_HIT": True})   # includes bvh.cl, with its any-hit packets
+
+
 def bvh_program(ctx):
     from .device import build_program
 
-    return build_program(["bvh_wide.cl"], {"BVH_ANY_HIT": True}, ctx=ctx)  # includes bvh.cl, with its any-hit packets
+    return build_program(*BVH_PROGRAM, ctx=ctx)
 
 
 def _rays(origins, directions):

@@ -189,13 +189,38 @@ def _build(ctx, source: str, options: tuple[str, ...], include_dirs: tuple[str, 
     return program
 
 
-def build_program(entry_files, features: dict | None = None, ctx=None, extra_include: list[str] | None = None):
-    """Build (or fetch from cache) the program made of `entry_files` (kernel file names)."""
+def _build_arguments(entry_files, features, ctx, extra_include) -> tuple:
     if ctx is None:
         ctx = get_context()[0]
     includes = [str(kernels_dir())] + [str(d) for d in extra_include or []]
     options = tuple([f"-I{d}" for d in includes] + feature_options(features))
-    return _build(ctx, program_source(tuple(entry_files)), options, tuple(includes))
+    return ctx, program_source(tuple(entry_files)), options, tuple(includes)
+
+
+def build_program(entry_files, features: dict | None = None, ctx=None, extra_include: list[str] | None = None):
+    """Build (or fetch from cache) the program made of `entry_files` (kernel file names); one
+    that ``prebuild_program`` started is waited for (its build error raised here)."""
+    args = _build_arguments(entry_files, features, ctx, extra_include)
+    pending = _PENDING.pop(args, None)
+    return pending.result() if pending is not None else _build(*args)
+
+
+def prebuild_program(entry_files, features: dict | None = None, ctx=None, extra_include: list[str] | None = None):
+    """Start ``build_program(...)`` in a background thread and return at once. OpenCL
+    compilers release the GIL (pyopencl's clBuildProgram), so the host work before the program
+    is needed (a render's PSF-kick tables and passing-pupil table) runs meanwhile: on a cold
+    start the render program's compile (~0.7 s with PoCL) overlaps it instead of following it."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    args = _build_arguments(entry_files, features, ctx, extra_include)
+    if args not in _PENDING:
+        if not _BUILDER:
+            _BUILDER.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="retinacl-build"))
+        _PENDING[args] = _BUILDER[0].submit(_build, *args)
+
+
+_PENDING: dict = {}          # (ctx, source, options, includes) -> Future of _build
+_BUILDER: list = []          # the one background build thread, made on first use
 
 
 _KERNELS: dict = {}

@@ -795,6 +795,11 @@ def azimuthal_header(geometry: RetinaGeometry, n_u: int, n_az: int, n_psi: int) 
     return h
 
 
+def build_program_arguments(surfaces) -> tuple:
+    """(kernel files, features) of the table's build program for these float32 surfaces."""
+    return ("pupil_region.cl",), tracer_features(surfaces)
+
+
 def _run_build(geometry, ctx, queue, header, n_entries, n_frame, frames_kernel, residuals_kernel, n_psi):
     import pyopencl as cl
 
@@ -803,7 +808,7 @@ def _run_build(geometry, ctx, queue, header, n_entries, n_frame, frames_kernel, 
     if n_psi % 8:
         raise PupilRegionError(f"n_psi = {n_psi} must be a multiple of 8 (one packet of angles per work-item)")
     surfaces = geometry.model.surface_array()
-    program = build_program(["pupil_region.cl"], tracer_features(surfaces), ctx=ctx)
+    program = build_program(*build_program_arguments(surfaces), ctx=ctx)
     mf = cl.mem_flags
     b_h = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.array([header]))
     b_s = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(surfaces))

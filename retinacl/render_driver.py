@@ -46,6 +46,7 @@ DEFAULT_SCENE = "eye_chart_6m"
 DEFAULT_SCENE_CENTER = (0.0, 3.6)
 ON_INTERRUPT = ("raise", "return")
 _OTHER_TABLES = {}   # passing-pupil tables of a size other than the default (render(pupil_table=))
+RENDER_PROGRAM = ("render.cl", "retina_fields.cl")   # the render pass and the field-angle channels: one build
 SAMPLER_DESCRIPTIONS = {
     "stratified": "Owen-scrambled 2-D Sobol' (0,2)-sequence per pixel and dimension pair (footprint, pupil, light), "
                   "blocks of {block} samples, each a (0,m,2)-net, every prefix of 2^k blocks one too; the strata of "
@@ -435,6 +436,21 @@ class _RenderState:
         return image
 
 
+def _prebuild_table_programs(sc, model, device):
+    """Start compiling, in the background, the programs the host stages launch before the render
+    program: the BVH's (the diffraction rule's depth probe) and the passing-pupil table's build
+    (needed on a new eye configuration; a cached binary otherwise, ~10 ms). On a cold start their
+    compiles (0.6-0.9 s each with PoCL) then overlap the projection and the diffraction rule."""
+    from .bvh import BVH_PROGRAM
+    from .device import get_context, prebuild_program
+    from .pupil_region import build_program_arguments
+
+    ctx = get_context(device)[0]
+    if len(sc.faces):
+        prebuild_program(*BVH_PROGRAM, ctx=ctx)
+    prebuild_program(*build_program_arguments(model.surface_array()), ctx=ctx)
+
+
 def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, resolution, spp, irradiance, pupil,
             accommodation, device, seed, time_limit, projection, progress, orientation, pixel_filter, tile_pixels,
             effects, sampler, noise, noise_floor, max_spp, pupil_table, colour):
@@ -463,6 +479,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
               f"sample sequence)", file=sys.stderr)
     sc, model, default_view, cs = _scene_and_eye(scene, eye, accommodation, pupil, colour, overrides)
     state.mark("scene_and_eye")
+    _prebuild_table_programs(sc, model, device)
 
     # ---------------------------------------------------------------- 2. film, effects
     from .fixation import fixating_pose
@@ -483,6 +500,14 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     if macros.get("HAVE_INTERREFLECTION"):
         macros["MAX_BOUNCES"] = cs.max_bounces       # a valued macro: the bounce cap
     state.mark("effects")
+    from .device import get_context, prebuild_program
+    from .pupil_region import needs_azimuth
+
+    # the render program compiles in the background while the host builds the tables below
+    # (a cold start); the pupil-region table's kind (region_for's choice) is its one other macro
+    # (a pupil_table= of another size is symmetric: a wrong guess only wastes the background build)
+    prebuild_program(RENDER_PROGRAM, {**macros, "PUPIL_REGION_AZIMUTH": needs_azimuth(geometry.model.surface_array())},
+                     ctx=get_context(device)[0])
     dplan = _diffraction(geometry, proj, sc, fx, progress)   # its tables, before any kernel
     state.mark("diffraction")
 
@@ -521,7 +546,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
 
     # ---------------------------------------------------------------- 4. device scene, program
     surfaces = geometry.model.surface_array()   # the last row is the retina the kernel maps onto (flat or not)
-    program = build_program(["render.cl", "retina_fields.cl"], macros, ctx=ctx)   # one build: both kernels
+    program = build_program(RENDER_PROGRAM, macros, ctx=ctx)   # one build: both kernels
     state.program = program
     render_kernel = kernel(program, "render_pass")
     buf = lambda a, dtype=None: read_only_buffer(ctx, a, dtype, sc.source, info)
