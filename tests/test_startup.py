@@ -1,0 +1,101 @@
+"""What makes a start fast must not change what is computed (issue 13 item 3): ray aiming's early
+stops, the shared per-zone wavefronts, the faster sums of the diffraction rule and the
+passing-pupil area, background program builds and the one-thread BLAS of the wave optics."""
+
+import numpy as np
+import pytest
+
+from retinacl import aim, diffraction, eye, pupil_region, wavefront
+
+
+@pytest.fixture(scope="module")
+def navarro():
+    return eye.load("navarro")
+
+
+def test_aiming_stops_change_no_ray(navarro, monkeypatch):
+    """Each ray stops at convergence, or after HOPELESS_STEPS failed traces: against all
+    NEWTON_STEPS on every ray, the same converged flags and origins within 1e-13 mm, over
+    fields up to and beyond the model's edge (81.x deg) and stop points inside and outside the iris."""
+    rng = np.random.default_rng(7)
+    R = navarro.stop.semi_diameter_mm
+    fields = [0.0, 20.0, 45.0, 70.0, 80.5, 81.5, 84.0]
+    points = rng.uniform(-1.3, 1.3, (40, 2)) * R
+    fast = [aim.aim(navarro, aim.field_direction(f), points) for f in fields]
+    monkeypatch.setattr(aim, "CONVERGED_MM", 0.0)
+    monkeypatch.setattr(aim, "HOPELESS_STEPS", aim.NEWTON_STEPS + 1)
+    full = [aim.aim(navarro, aim.field_direction(f), points) for f in fields]
+    n_converged = 0
+    for (o1, c1), (o2, c2) in zip(fast, full):
+        np.testing.assert_array_equal(c1, c2)
+        np.testing.assert_allclose(o1[c1], o2[c2], rtol=0, atol=1e-13)
+        n_converged += int(c1.sum())
+    assert 0 < n_converged < len(fields) * len(points)    # both kinds of ray were there
+
+
+def test_field_wavefront_is_shared_per_configuration(navarro):
+    a = wavefront.field_wavefront(navarro, 10.0)
+    assert wavefront.field_wavefront(navarro, 10.0, navarro.wavelength_nm) is a
+    assert wavefront.field_wavefront(eye.load("navarro"), 10.0) is a           # same surfaces, another object
+    assert wavefront.field_wavefront(navarro, 12.0) is not a
+    assert wavefront.field_wavefront(navarro, 10.0, 550.0) is not a
+    assert wavefront.field_wavefront(navarro.configured(pupil_mm=4.0), 10.0) is not a
+    assert wavefront.field_wavefront(navarro, 10.0, object_vergence_D=1.0) is not a
+    assert a.pupil_grid(64) is a.pupil_grid(64) and a.rim() is a.rim()
+    # a memoised grid is the grid a fresh instance traces
+    fresh = wavefront.FieldWavefront(navarro, 10.0).pupil_grid(64)
+    np.testing.assert_array_equal(fresh.opd_mm, a.pupil_grid(64).opd_mm)
+    np.testing.assert_array_equal(fresh.amplitude, a.pupil_grid(64).amplitude)
+
+
+def test_fourier_sums_equal_the_direct_sums():
+    rng = np.random.default_rng(3)
+    x = rng.normal(0.0, 0.01, 5000)
+    w = rng.random(5000)
+    f = np.linspace(0.0, 210.0, 64)
+    direct = np.exp(-2j * np.pi * np.outer(f, x)) @ w
+    np.testing.assert_allclose(diffraction.fourier_sums(f, x, w), direct, rtol=0, atol=1e-12 * w.sum())
+    with pytest.raises(ValueError, match="equally spaced"):
+        diffraction.fourier_sums(np.array([0.0, 1.0, 3.0]), x, w)
+    with pytest.raises(ValueError, match="f\\[0\\] = 0"):
+        diffraction.fourier_sums(np.array([1.0, 2.0]), x, w)
+
+
+def test_passing_pupil_area_integral_is_simpson_of_the_catmull_rom_interpolant():
+    """integral_r2 weights the knots directly; here Simpson's rule on pupil_region.catmull_rom."""
+    rng = np.random.default_rng(5)
+    residual = 0.5 + rng.random((6, pupil_region.N_PSI))
+    step = np.pi / (pupil_region.N_PSI - 1)
+    m = 8
+    psi = np.linspace(0.0, np.pi, (pupil_region.N_PSI - 1) * m + 1)
+    r2 = pupil_region.catmull_rom(pupil_region.pad_rows(residual)[:, None, :], psi[None, :], step) ** 2
+    w = np.ones(len(psi))
+    w[1:-1:2], w[2:-1:2] = 4.0, 2.0
+    simpson = (r2 @ w) * (step / m) / 3.0
+    np.testing.assert_allclose(pupil_region.integral_r2(residual, step), simpson, rtol=1e-14)
+
+
+def test_a_prebuilt_program_is_the_one_built_and_its_error_is_raised_by_build_program(tmp_path):
+    from retinacl.device import KernelBuildError, build_program, prebuild_program
+
+    good = tmp_path / "startup_good.cl"
+    good.write_text("__kernel void twice(__global float *x) { x[get_global_id(0)] *= 2.0f; }\n")
+    prebuild_program(["startup_good.cl"], {"STARTUP_TEST": 1}, extra_include=[tmp_path])
+    program = build_program(["startup_good.cl"], {"STARTUP_TEST": 1}, extra_include=[tmp_path])
+    assert program is build_program(["startup_good.cl"], {"STARTUP_TEST": 1}, extra_include=[tmp_path])
+    assert "twice" in program.get_info(__import__("pyopencl").program_info.KERNEL_NAMES)
+    bad = tmp_path / "startup_bad.cl"
+    bad.write_text("__kernel void broken(__global float *x) { x[0] = undefined_name; }\n")
+    prebuild_program(["startup_bad.cl"], extra_include=[tmp_path])      # returns at once
+    with pytest.raises(KernelBuildError, match="undefined_name"):
+        build_program(["startup_bad.cl"], extra_include=[tmp_path])
+
+
+def test_wave_optics_run_on_one_blas_thread():
+    import threadpoolctl
+    from retinacl.blas_threads import single_threaded_blas
+
+    blas = [p for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas"]
+    assert blas, "numpy's BLAS is not visible to threadpoolctl"
+    with single_threaded_blas():
+        assert all(p["num_threads"] == 1 for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas")
