@@ -219,6 +219,14 @@ def prebuild_program(entry_files, features: dict | None = None, ctx=None, extra_
         _PENDING[args] = _BUILDER[0].submit(_build, *args)
 
 
+def finish_background_builds() -> None:
+    """Wait for the background builds still running (a prebuilt program nobody asked for, such
+    as the passing-pupil table's when its table was cached): a process that ends without its
+    interpreter's shutdown (cli.run) must not cut a compiler off while it writes its cache."""
+    for pending in list(_PENDING.values()):
+        pending.exception()      # waits; an error belongs to whoever asks for that program
+
+
 _PENDING: dict = {}          # (ctx, source, options, includes) -> Future of _build
 _BUILDER: list = []          # the one background build thread, made on first use
 

@@ -76,7 +76,8 @@ def test_passing_pupil_area_integral_is_simpson_of_the_catmull_rom_interpolant()
 
 
 def test_a_prebuilt_program_is_the_one_built_and_its_error_is_raised_by_build_program(tmp_path):
-    from retinacl.device import KernelBuildError, build_program, prebuild_program
+    from retinacl import device
+    from retinacl.device import KernelBuildError, build_program, finish_background_builds, prebuild_program
 
     good = tmp_path / "startup_good.cl"
     good.write_text("__kernel void twice(__global float *x) { x[get_global_id(0)] *= 2.0f; }\n")
@@ -87,6 +88,8 @@ def test_a_prebuilt_program_is_the_one_built_and_its_error_is_raised_by_build_pr
     bad = tmp_path / "startup_bad.cl"
     bad.write_text("__kernel void broken(__global float *x) { x[0] = undefined_name; }\n")
     prebuild_program(["startup_bad.cl"], extra_include=[tmp_path])      # returns at once
+    finish_background_builds()                                            # waits, raises nothing
+    assert all(f.done() for f in device._PENDING.values())
     with pytest.raises(KernelBuildError, match="undefined_name"):
         build_program(["startup_bad.cl"], extra_include=[tmp_path])
 
