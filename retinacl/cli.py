@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tracer for the spots: the float64 reference or the OpenCL kernels (default: reference)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the text report "
                    "(default: off)")
-    from .wave_cli import add_arguments as add_wave_arguments
+    from .wave_cli import add_arguments as add_wave_arguments   # light: the wave modules load when asked for
 
     add_wave_arguments(p)
     p.set_defaults(func=cmd_eye)
@@ -206,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("devices", help="list OpenCL devices (the global --device chooses one)")
     p.set_defaults(func=cmd_devices)
 
-    from .bench_accuracy import register as register_bench
+    from .bench_cli import register as register_bench
     from .render_cli import register as register_render
     from .view_cli import register as register_view
 

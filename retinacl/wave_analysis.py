@@ -31,11 +31,9 @@ import warnings
 import numpy as np
 
 from . import zernike
+from .wave_cli import DEFAULT_ORDER, MAX_PUPIL_SAMPLES, MIN_PUPIL_SAMPLES  # defined where the CLI shows them
 from .wavefront import FieldWavefront, WavefrontWarning
 
-DEFAULT_ORDER = 6
-MIN_PUPIL_SAMPLES = 128
-MAX_PUPIL_SAMPLES = 512
 TARGET_STEP_WAVES = 0.35   # automatic pupil sampling: W changes by at most this much per sample
 EE_POINTS = 40
 

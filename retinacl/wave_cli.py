@@ -8,8 +8,11 @@ import math
 import sys
 import warnings
 
-from . import wave_analysis
-
+# The flags' defaults (retinacl.wave_analysis uses these): here, so that registering the flags
+# does not import the wave-optics modules (numpy, the tracers) on every `retinacl` command.
+DEFAULT_ORDER = 6
+MIN_PUPIL_SAMPLES = 128
+MAX_PUPIL_SAMPLES = 512
 CPD_SHOWN = (5, 10, 20, 30, 60)
 
 
@@ -22,11 +25,11 @@ def add_arguments(p: argparse.ArgumentParser):
                    help="FFT PSF on the retina: Strehl ratio, encircled energy, RMS radius (default: off)")
     g.add_argument("--mtf", action="store_true", help="radial and tangential MTF against cycles per degree (default: off)")
     g.add_argument("--plot", metavar="OUT.png", help="plot wavefront, PSF, MTF and encircled energy (default: none)")
-    g.add_argument("--zernike-order", type=int, default=wave_analysis.DEFAULT_ORDER,
+    g.add_argument("--zernike-order", type=int, default=DEFAULT_ORDER,
                    help="highest radial order n of the Zernike fit (default: %(default)s)")
     g.add_argument("--pupil-samples", type=int, default=None,
                    help="pupil samples across the exit pupil for the FFT (default: enough for the wavefront's slope, "
-                        f"{wave_analysis.MIN_PUPIL_SAMPLES}-{wave_analysis.MAX_PUPIL_SAMPLES})")
+                        f"{MIN_PUPIL_SAMPLES}-{MAX_PUPIL_SAMPLES})")
     g.add_argument("--psf-size", type=int, default=None,
                    help="FFT size (default: 4 x the pupil samples; at least 2 x)")
     if "--wavelength" not in p._option_string_actions:  # the media flags may already define it
@@ -39,6 +42,8 @@ def requested(args) -> bool:
 
 
 def report(model, args) -> list[dict]:
+    from . import wave_analysis
+
     fields = args.field or [0.0]
     want_psf = args.psf or bool(args.plot)
     out = []
