@@ -101,7 +101,8 @@ class EffectState:
 def _used_materials(scene) -> list:
     if scene is None or len(scene.faces) == 0:
         return []
-    return [scene.materials[i] for i in np.unique(scene.face_material)]
+    # the materials' indices in ascending order, as np.unique gives them (np.unique imports numpy.ma: 14 ms)
+    return [scene.materials[i] for i in np.flatnonzero(np.bincount(np.asarray(scene.face_material)))]
 
 
 def _lit_materials(scene) -> list:
