@@ -69,6 +69,18 @@ class Texture:
         return bilinear(self.texels, uv[:, 0], uv[:, 1], self.wrap)
 
 
+_SRGB8_TO_LINEAR = None   # srgb_to_linear of the 256 8-bit codes k / 255, made on first use
+
+
+def srgb8_to_linear(codes) -> np.ndarray:
+    """srgb_to_linear(codes / 255.0) of 8-bit codes, through a table of the 256 values (the
+    same float64 values, looked up: the power law on every texel of an eye chart cost ~20 ms)."""
+    global _SRGB8_TO_LINEAR
+    if _SRGB8_TO_LINEAR is None:
+        _SRGB8_TO_LINEAR = srgb_to_linear(np.arange(256, dtype=np.float64) / 255.0)
+    return _SRGB8_TO_LINEAR[np.asarray(codes, dtype=np.uint8)]
+
+
 def texels_from_image(image, srgb: bool = True) -> np.ndarray:
     """(H, W, 3) float64 linear texels from a PIL image (alpha dropped, grey replicated)."""
     mode = image.mode
@@ -78,7 +90,10 @@ def texels_from_image(image, srgb: bool = True) -> np.ndarray:
         a = np.asarray(image, dtype=np.float64)
         srgb = False   # float images are linear already
     else:
-        a = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
+        codes = np.asarray(image.convert("RGB"))
+        if srgb:
+            return srgb8_to_linear(codes)
+        a = codes / 255.0
     if a.ndim == 2:
         a = np.repeat(a[:, :, None], 3, axis=2)
     return srgb_to_linear(a) if srgb else a.copy()
@@ -145,13 +160,15 @@ class TextureAtlas:
     @classmethod
     def pack(cls, textures: list[Texture]) -> "TextureAtlas":
         info = np.zeros((len(textures), 4), dtype=np.int32)
-        chunks, offset = [], 0
+        offset = 0
         for k, t in enumerate(textures):
             info[k] = (offset, t.width, t.height, WRAP_MODES[t.wrap])
-            chunks.append(t.texels.reshape(-1, 3))
             offset += t.width * t.height
-        texels = np.concatenate(chunks) if chunks else np.zeros((1, 3))
-        return cls(texels.astype(np.float32), info)
+        # each texture rounded to float32 straight into its rows (no float64 copy of them all)
+        texels = np.zeros((max(offset, 1), 3), np.float32)
+        for (off, w, h, _), t in zip(info, textures):
+            texels[off:off + w * h] = t.texels.reshape(-1, 3)
+        return cls(texels, info)
 
     def lookup(self, tex_id: int, uv) -> np.ndarray:
         """float64 lookup in texture tex_id, the twin of the kernel's atlas lookup."""

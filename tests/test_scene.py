@@ -11,11 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from PIL import Image
 
 from retinacl import primitives
 from retinacl import scene as S
 from retinacl.resources import scenes_dir
-from retinacl.texture import Texture, TextureAtlas, bilinear, load_texture, srgb_to_linear
+from retinacl.texture import (Texture, TextureAtlas, bilinear, load_texture, srgb8_to_linear, srgb_to_linear,
+                              texels_from_image)
 
 ASSETS = scenes_dir() / "assets"
 CHECKER_A = srgb_to_linear(np.array([230, 200, 40]) / 255.0)
@@ -326,6 +328,18 @@ def test_srgb_decoding_hand_values():
     assert np.allclose(t.texels[1, 0], [1, 0, 0]) and np.allclose(t.texels[1, 2], [0, 0, 1])
     raw = load_texture(ASSETS / "gradient.png", srgb=False)
     assert raw.texels[0, 2, 0] == pytest.approx(128 / 255)
+
+
+def test_srgb8_table_is_the_formula_bit_for_bit():
+    """The 8-bit decoding table holds exactly srgb_to_linear(k / 255) for every code, and an
+    image decodes to the same float64 texels through it as through the formula."""
+    codes = np.arange(256, dtype=np.uint8)
+    assert np.array_equal(srgb8_to_linear(codes), srgb_to_linear(codes / 255.0))
+    image = np.random.default_rng(3).integers(0, 256, size=(37, 53, 3), dtype=np.uint8)
+    texels = texels_from_image(Image.fromarray(image, "RGB"))
+    assert texels.dtype == np.float64 and np.array_equal(texels, srgb_to_linear(image / 255.0))
+    grey = texels_from_image(Image.fromarray(image[..., 0], "L"))      # grey replicated
+    assert np.array_equal(grey, srgb_to_linear(np.repeat(image[..., :1], 3, axis=2) / 255.0))
 
 
 def test_bilinear_hand_values():
