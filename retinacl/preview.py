@@ -10,6 +10,7 @@ every chunk its length, type, data and CRC-32.
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from pathlib import Path
@@ -29,7 +30,27 @@ def white_point(irradiance: np.ndarray) -> float:
     step = max(1, len(flat) // PERCENTILE_SAMPLE)
     values = flat[::step].ravel()
     positive = values[values > 0]
-    return float(np.percentile(positive, WHITE_PERCENTILE)) if positive.size else 1.0
+    return percentile_linear(positive, WHITE_PERCENTILE) if positive.size else 1.0
+
+
+def percentile_linear(values: np.ndarray, q: float) -> float:
+    """np.percentile(values, q) of a non-empty 1-D array without NaN, bit for bit (numpy's
+    default "linear" method: the order statistics at floor and floor + 1 of (n - 1) q / 100,
+    interpolated as numpy's _lerp does, in the array's dtype), through one np.partition:
+    np.percentile calls np.unique, whose first use imports numpy.ma (~10 ms of every render)."""
+    n = values.size
+    virtual = (n - 1) * (q / 100)
+    if virtual >= n - 1:      # numpy's bounds rule: both ends the last, gamma from index -1
+        lo = hi = n - 1
+        gamma = virtual + 1
+    else:
+        lo = math.floor(virtual)
+        hi = lo + 1
+        gamma = virtual - lo
+    part = np.partition(values, (lo, hi))
+    a, b = part[lo], part[hi]
+    d = b - a
+    return float(b - d * (1 - gamma) if gamma >= 0.5 else a + d * gamma)
 
 
 def _srgb_lut() -> np.ndarray:

@@ -176,3 +176,26 @@ def test_readme_says_images_are_upright_and_how_to_get_the_retinal_orientation()
 
     text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert "Images are *upright*" in text and "--orientation retinal" in text
+
+
+def test_preview_percentile_is_numpys_bit_for_bit():
+    """The PNG preview's white point takes numpy's linear percentile through one partition
+    (np.percentile would import numpy.ma): the same float on random, tied, infinite and tiny
+    arrays, float32 and float64, at the ends and inside."""
+    from retinacl.preview import percentile_linear
+
+    rng = np.random.default_rng(7)
+    for dtype in (np.float32, np.float64):
+        for n in (1, 2, 3, 7, 200, 1001, 65536):
+            for kind in range(4):
+                v = rng.exponential(size=n).astype(dtype)
+                if kind == 1:
+                    v = rng.integers(1, 4, size=n).astype(dtype)        # ties
+                elif kind == 2:
+                    v[rng.integers(0, n)] = np.inf
+                elif kind == 3:
+                    v = (v * 1e30).astype(dtype)
+                for q in (99.5, 50.0, 37.3, 0.0, 100.0):
+                    with np.errstate(invalid="ignore"):
+                        got, want = percentile_linear(v.copy(), q), float(np.percentile(v, q))
+                    assert got == want or (math.isnan(got) and math.isnan(want)), (dtype, n, kind, q, got, want)
