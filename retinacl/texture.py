@@ -24,7 +24,7 @@ in one float32 (T, 3) array, and per texture an offset, width, height and wrap m
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,7 @@ class Texture:
     texels: np.ndarray
     wrap: str = "repeat"
     source: str = ""
+    _mean: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def width(self) -> int:
@@ -61,7 +62,11 @@ class Texture:
         return int(self.texels.shape[0])
 
     def mean(self) -> np.ndarray:
-        return self.texels.reshape(-1, 3).mean(axis=0)
+        """The texels' mean linear RGB, computed once (the effect rules and the scene's
+        emission ask for it per material and face group: 56 times for the eye chart)."""
+        if self._mean is None:
+            self._mean = self.texels.reshape(-1, 3).mean(axis=0)
+        return self._mean.copy()
 
     def lookup(self, uv) -> np.ndarray:
         """Bilinear lookup at (N, 2) texture coordinates -> (N, 3) linear RGB."""
