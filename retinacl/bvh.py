@@ -53,6 +53,7 @@ from __future__ import annotations
 import hashlib
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -71,6 +72,12 @@ BVH_STACK_SIZE = 64
 PACKET_WIDTH = 8        # rays per packet (kernels/packet.cl)
 BUILDER_VERSION = 2  # 2: the 8-wide tree is cached too
 CACHE_MIN_TRIANGLES = 50_000
+# build_bvh(cache=None) keeps the last few trees below CACHE_MIN_TRIANGLES in memory, keyed by
+# content (as on disk): a render asks for its scene's tree up to three times (the diffraction
+# rule's chief rays, its plan, the device scene). A bigger tree is read from its disk cache each
+# time (which heals a damaged entry); explicit cache=True/False always loads or builds.
+RECENT_BVHS = 2
+_RECENT: OrderedDict = OrderedDict()
 
 # count >= 0: leaf of `count` triangles from triangles[offset];
 # count < 0: inner node split along axis -1 - count, left child next, right child at offset.
@@ -461,13 +468,17 @@ def _sah_cost(tree):
 
 
 def _cache_path(vertices32, faces32):
+    return cache_dir("bvh") / f"{_content_key(vertices32, faces32)}.npz"
+
+
+def _content_key(vertices32, faces32) -> str:
     h = hashlib.sha256()
     h.update(f"retinacl-bvh v{BUILDER_VERSION} bins={BVH_BINS} leaf={BVH_MAX_LEAF} "
              f"median={BVH_MEDIAN_DEPTH} wide={WIDTH},{WIDE_LEAF_MAX},{LEAF_WIDTH},{BVH_WIDE_STACK_SIZE} "
              f"{vertices32.shape} {faces32.shape}".encode())
     h.update(vertices32.tobytes())
     h.update(faces32.tobytes())
-    return cache_dir("bvh") / f"{h.hexdigest()}.npz"
+    return h.hexdigest()
 
 
 def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
@@ -491,6 +502,11 @@ def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
     f = np.ascontiguousarray(f, dtype=np.int32)
     m = len(f)
     use_cache = (m >= CACHE_MIN_TRIANGLES) if cache is None else bool(cache)
+    recent = cache is None and not use_cache     # a small mesh: kept in memory (a big one is on disk)
+    key = _content_key(v, f) if recent else None
+    if key in _RECENT:   # the same mesh again in this process (a render asks up to 3 times)
+        _RECENT.move_to_end(key)
+        return _RECENT[key]
     t0 = time.perf_counter()
     if use_cache:   # an unreadable entry is removed, warned about and rebuilt (retinacl/cache.py)
         bvh, _ = load_or_build(_cache_path(v, f), CACHE_KEYS, lambda: _build(v, f), _to_arrays,
@@ -498,6 +514,10 @@ def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
     else:
         bvh = _build(v, f)
     bvh.build_seconds = time.perf_counter() - t0
+    if recent:
+        _RECENT[key] = bvh
+        while len(_RECENT) > RECENT_BVHS:
+            _RECENT.popitem(last=False)
     return bvh
 
 
