@@ -246,5 +246,23 @@ def main(argv=None):
     return status or 0
 
 
+def run() -> None:
+    """The `retinacl` console script: main(), its output flushed, then the process ends at
+    once (os._exit with main's status). Everything is written and closed by then; what the
+    interpreter's own shutdown would add (module teardown, the OpenCL driver's and its
+    compiler's destructors) took 50-90 ms of every render's wall time, to free memory that
+    the operating system frees anyway. Only the console script does this: main() called from
+    Python returns as usual."""
+    status = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a pipe closed early (main reported it) or a closed stream
+            pass
+    if "logging" in sys.modules:        # its handlers flushed, as at a normal exit
+        sys.modules["logging"].shutdown()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
