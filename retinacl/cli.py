@@ -198,7 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="tracer for the spots: the float64 reference or the OpenCL kernels (default: reference)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the text report "
                    "(default: off)")
-    from .wave_cli import add_arguments as add_wave_arguments
+    from .wave_cli import add_arguments as add_wave_arguments   # light: the wave modules load when asked for
 
     add_wave_arguments(p)
     p.set_defaults(func=cmd_eye)
@@ -206,7 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("devices", help="list OpenCL devices (the global --device chooses one)")
     p.set_defaults(func=cmd_devices)
 
-    from .bench_accuracy import register as register_bench
+    from .bench_cli import register as register_bench
     from .render_cli import register as register_render
     from .view_cli import register as register_view
 
@@ -246,5 +246,23 @@ def main(argv=None):
     return status or 0
 
 
+def run() -> None:
+    """The `retinacl` console script: main(), its output flushed, then the process ends at
+    once (os._exit with main's status). Everything is written and closed by then; what the
+    interpreter's own shutdown would add (module teardown, the OpenCL driver's and its
+    compiler's destructors) took 50-90 ms of every render's wall time, to free memory that
+    the operating system frees anyway. Only the console script does this: main() called from
+    Python returns as usual."""
+    status = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):   # a pipe closed early (main reported it) or a closed stream
+            pass
+    if "logging" in sys.modules:        # its handlers flushed, as at a normal exit
+        sys.modules["logging"].shutdown()
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()

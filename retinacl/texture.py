@@ -24,7 +24,7 @@ in one float32 (T, 3) array, and per texture an offset, width, height and wrap m
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,7 @@ class Texture:
     texels: np.ndarray
     wrap: str = "repeat"
     source: str = ""
+    _mean: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def width(self) -> int:
@@ -61,12 +62,28 @@ class Texture:
         return int(self.texels.shape[0])
 
     def mean(self) -> np.ndarray:
-        return self.texels.reshape(-1, 3).mean(axis=0)
+        """The texels' mean linear RGB, computed once (the effect rules and the scene's
+        emission ask for it per material and face group: 56 times for the eye chart)."""
+        if self._mean is None:
+            self._mean = self.texels.reshape(-1, 3).mean(axis=0)
+        return self._mean.copy()
 
     def lookup(self, uv) -> np.ndarray:
         """Bilinear lookup at (N, 2) texture coordinates -> (N, 3) linear RGB."""
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
         return bilinear(self.texels, uv[:, 0], uv[:, 1], self.wrap)
+
+
+_SRGB8_TO_LINEAR = None   # srgb_to_linear of the 256 8-bit codes k / 255, made on first use
+
+
+def srgb8_to_linear(codes) -> np.ndarray:
+    """srgb_to_linear(codes / 255.0) of 8-bit codes, through a table of the 256 values (the
+    same float64 values, looked up: the power law on every texel of an eye chart cost ~20 ms)."""
+    global _SRGB8_TO_LINEAR
+    if _SRGB8_TO_LINEAR is None:
+        _SRGB8_TO_LINEAR = srgb_to_linear(np.arange(256, dtype=np.float64) / 255.0)
+    return _SRGB8_TO_LINEAR[np.asarray(codes, dtype=np.uint8)]
 
 
 def texels_from_image(image, srgb: bool = True) -> np.ndarray:
@@ -78,7 +95,10 @@ def texels_from_image(image, srgb: bool = True) -> np.ndarray:
         a = np.asarray(image, dtype=np.float64)
         srgb = False   # float images are linear already
     else:
-        a = np.asarray(image.convert("RGB"), dtype=np.float64) / 255.0
+        codes = np.asarray(image.convert("RGB"))
+        if srgb:
+            return srgb8_to_linear(codes)
+        a = codes / 255.0
     if a.ndim == 2:
         a = np.repeat(a[:, :, None], 3, axis=2)
     return srgb_to_linear(a) if srgb else a.copy()
@@ -145,13 +165,15 @@ class TextureAtlas:
     @classmethod
     def pack(cls, textures: list[Texture]) -> "TextureAtlas":
         info = np.zeros((len(textures), 4), dtype=np.int32)
-        chunks, offset = [], 0
+        offset = 0
         for k, t in enumerate(textures):
             info[k] = (offset, t.width, t.height, WRAP_MODES[t.wrap])
-            chunks.append(t.texels.reshape(-1, 3))
             offset += t.width * t.height
-        texels = np.concatenate(chunks) if chunks else np.zeros((1, 3))
-        return cls(texels.astype(np.float32), info)
+        # each texture rounded to float32 straight into its rows (no float64 copy of them all)
+        texels = np.zeros((max(offset, 1), 3), np.float32)
+        for (off, w, h, _), t in zip(info, textures):
+            texels[off:off + w * h] = t.texels.reshape(-1, 3)
+        return cls(texels, info)
 
     def lookup(self, tex_id: int, uv) -> np.ndarray:
         """float64 lookup in texture tex_id, the twin of the kernel's atlas lookup."""
