@@ -254,6 +254,8 @@ def run() -> None:
     the operating system frees anyway. Only the console script does this: main() called from
     Python returns as usual."""
     status = main()
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(status)    # a profiler, debugger or coverage tool writes its report at the normal exit
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
@@ -261,6 +263,8 @@ def run() -> None:
             pass
     if "logging" in sys.modules:        # its handlers flushed, as at a normal exit
         sys.modules["logging"].shutdown()
+    if "retinacl.device" in sys.modules:  # no compiler cut off while it writes its cache
+        sys.modules["retinacl.device"].finish_background_builds()
     os._exit(status)
 
 

@@ -596,7 +596,8 @@ def kick_tables(model, fields_deg, wavelengths_nm=None, vergences_D=(0.0,), size
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(items), desc="PSF-kick tables", unit="zone", leave=False)
+        # shown after 0.3 s only: zones read from the cache (a warm render, ~5 ms each) show nothing
+        bar = tqdm(total=len(items), desc="PSF-kick tables", unit="zone", leave=False, delay=0.3)
     for b, lam in enumerate(lams):
         row = []
         for f in fields:

@@ -128,7 +128,20 @@ def image_vergences(proj, scene, points=None):
     """(lo, hi) object vergences (D) the image sees: 1 / the distance along the chief rays of a
     lattice of film points (from the paraxial entrance pupil's centre into the scene, its BVH),
     0 where they miss into a background that is not black; None when they see nothing that
-    shines (a black background only)."""
+    shines (a black background only). The rule and the plan of one render ask for the same
+    film and scene objects: the last answer is kept for them (a BVH cast, ~20 ms warm)."""
+    if points is None and _LAST_VERGENCES and _LAST_VERGENCES[0] is proj and _LAST_VERGENCES[1] is scene:
+        return _LAST_VERGENCES[2]
+    v = _image_vergences(proj, scene, points)
+    if points is None:
+        _LAST_VERGENCES[:] = [proj, scene, v]
+    return v
+
+
+_LAST_VERGENCES: list = []     # [projection, scene, (lo, hi) or None] of the last render
+
+
+def _image_vergences(proj, scene, points):
     from .bvh import build_bvh, intersect
     from .fixation import fixating_pose
     from .paraxial import analyse
