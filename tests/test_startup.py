@@ -102,3 +102,27 @@ def test_wave_optics_run_on_one_blas_thread():
     assert blas, "numpy's BLAS is not visible to threadpoolctl"
     with single_threaded_blas():
         assert all(p["num_threads"] == 1 for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas")
+
+
+def test_a_render_uses_the_program_it_prebuilt(monkeypatch):
+    """The render program's background build is the one the render uses: its arguments (the
+    effects' macros and the pupil table's kind) are guessed right, so it is built once and
+    nothing is left pending (a symmetric and an asymmetric eye)."""
+    from retinacl import device, render
+    from retinacl.render_driver import RENDER_PROGRAM
+
+    calls = []
+    real = device._build
+
+    def counting(ctx, source, options, includes=()):
+        calls.append((source, options))
+        return real(ctx, source, options, includes)
+
+    monkeypatch.setattr(device, "_build", counting)
+    render_source = device.program_source(RENDER_PROGRAM)
+    for eye_name in ("navarro", "liou_brennan"):
+        calls.clear()
+        render(eye=eye_name, resolution=16, spp=1, progress=False, effects={"diffraction": False})
+        built = [options for source, options in calls if source == render_source]
+        assert len(built) == 1, built
+        assert not any(source == render_source for (_, source, _, _) in device._PENDING), eye_name
