@@ -8,9 +8,10 @@ printed, never silent.
 Programs: one program per feature set. The generated struct header is prepended,
 ``-I kernels/`` lets the ``.cl`` files include each other, features are ``-D`` macros,
 and ``-cl-fast-relaxed-math`` is never used. Builds are cached per (device, source,
-options) in memory and, as device binaries keyed also by every kernel file, on disk
-(``$RETINACL_CACHE_DIR/programs``); build errors raise :class:`KernelBuildError` with the
-compiler log, whose ``#line`` directives name the .cl file and line.
+options) in memory and, on drivers without a kernel cache of their own (not PoCL), as device
+binaries keyed also by every kernel file, on disk (``$RETINACL_CACHE_DIR/programs``); build
+errors raise :class:`KernelBuildError` with the compiler log, whose ``#line`` directives
+name the .cl file and line. ``prebuild_program`` starts a build in a background thread.
 """
 
 from __future__ import annotations
@@ -25,11 +26,6 @@ from .resources import kernels_dir
 from .structs import c_header
 
 
-# A source build faster than this was answered by PoCL's cache (then handing out its binary
-# costs ~1 ms). Measured on this 2-core machine: cache hits 0.05 s; real compiles of the
-# smallest programs 0.37-0.58 s (bvh_wide.cl, pupil_region.cl), after which the binary costs
-# 0.5-1.3 s more (PoCL compiles every kernel for it): at 0.5 s those were paid on a cold start.
-QUICK_BUILD_S = 0.15
 
 
 class DeviceError(RuntimeError):
@@ -158,19 +154,17 @@ def _program_key(ctx, source: str, options: tuple[str, ...], include_dirs) -> st
 
 @lru_cache(maxsize=None)
 def _build(ctx, source: str, options: tuple[str, ...], include_dirs: tuple[str, ...] = ()):
-    """The built program: from its cached binary ($RETINACL_CACHE_DIR/programs; about half the
-    time of a source build that PoCL's own cache answers, which still preprocesses the
-    source), else built from source. The binary is stored only after a quick build (a PoCL
-    cache hit): right after a real compile PoCL needs as long again to hand it out, which a
-    cold start should not pay. A binary that fails to load is removed and the source built."""
-    import time
-
+    """The built program: on a device whose driver keeps no kernel cache of its own, from its
+    binary in $RETINACL_CACHE_DIR/programs when there (one that fails to load is removed and
+    the source built), else built from source and its binary stored."""
     import numpy as np
 
     from . import cache
     from .resources import cache_dir
 
     cl = _cl()
+    if not _stores_binaries(ctx):
+        return _build_source(ctx, source, options)
     key = _program_key(ctx, source, options, include_dirs)
     path = cache_dir("programs") / f"{key}.npz"
     cached = cache.load_npz(path, ("binary",))   # an unreadable entry: removed (a warning), a miss
@@ -181,12 +175,19 @@ def _build(ctx, source: str, options: tuple[str, ...], include_dirs: tuple[str, 
                 return cl.Program(ctx, ctx.devices, [cached["binary"].tobytes()]).build(options=list(options))
         except cl.Error as exc:
             cache.discard(path, exc)   # a binary the driver refuses: removed (a warning), built from source
-    t = time.perf_counter()
     program = _build_source(ctx, source, options)
-    if time.perf_counter() - t < QUICK_BUILD_S:
-        binary = program.get_info(cl.program_info.BINARIES)[0]
-        cache.save_npz(path, binary=np.frombuffer(binary, np.uint8))
+    cache.save_npz(path, binary=np.frombuffer(program.get_info(cl.program_info.BINARIES)[0], np.uint8))
     return program
+
+
+def _stores_binaries(ctx) -> bool:
+    """Whether programs' binaries go to retinacl's disk cache: not on PoCL. Its own kernel
+    cache answers a rebuild from source in ~0.05 s, and its binary, when asked for, first
+    compiles every kernel of the program: 0.5-1.3 s for the small programs (this 2-core
+    machine), holding Python's GIL, which stalled a render's host work behind a background
+    build (the second render on a fresh machine took 5 s instead of 1.7). Without retinacl's
+    copy a warm render's builds cost ~35 ms more, in the background thread (device.prebuild_program)."""
+    return "portable computing language" not in ctx.devices[0].platform.name.lower()
 
 
 def _build_arguments(entry_files, features, ctx, extra_include) -> tuple:

@@ -292,7 +292,8 @@ def test_eq3_approximation_on_axis_and_its_blindness_to_vignetting():
 def test_damaged_caches_heal_in_a_render(monkeypatch, tmp_path, caplog):
     # Issue 14: an unreadable cache entry (empty, truncated, garbage) is removed with a warning
     # and rebuilt; the render is the same. Every cache the renderer keeps: pupil-region and
-    # chief-ray tables, program binaries.
+    # chief-ray tables, and program binaries on drivers without a kernel cache of their own
+    # (not PoCL, whose cache answers rebuilds: device._stores_binaries).
     from retinacl import device, pupil_region, retina
 
     monkeypatch.setenv("RETINACL_CACHE_DIR", str(tmp_path))
@@ -306,9 +307,10 @@ def test_damaged_caches_heal_in_a_render(monkeypatch, tmp_path, caplog):
     fresh()
     good = render(**args).irradiance
     fresh()
-    render(**args)           # the program binaries are stored after a build PoCL's cache answered
+    render(**args)
     entries = sorted(tmp_path.glob("*/*.npz"))
-    assert {e.parent.name for e in entries} >= {"pupil_region", "chief_rays", "programs"}
+    kinds = {"pupil_region", "chief_rays"} | ({"programs"} if device._stores_binaries(device.get_context()[0]) else set())
+    assert {e.parent.name for e in entries} >= kinds
     for damage in (lambda b: b"", lambda b: b[: len(b) // 3], lambda b: b"\x00garbage" * 50):
         for e in entries:
             if e.exists():
@@ -317,4 +319,4 @@ def test_damaged_caches_heal_in_a_render(monkeypatch, tmp_path, caplog):
         caplog.clear()
         with caplog.at_level("WARNING", logger="retinacl.cache"):
             assert np.array_equal(render(**args).irradiance, good)
-        assert caplog.text.count("is unreadable") >= 3
+        assert caplog.text.count("is unreadable") >= len(kinds)
