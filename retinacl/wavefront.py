@@ -348,7 +348,7 @@ class FieldWavefront:
         the square root of its start-plane irradiance, ``start_irradiance``)."""
         if samples < 8:
             raise FieldError(f"pupil grid of {samples} samples: use at least 8")
-        if like is None:
+        if like is None and samples <= MEMO_MAX_SAMPLES:
             if ("grid", samples) not in self._memo:
                 self._memo["grid", samples] = self._pupil_grid(samples, None)
             return self._memo["grid", samples]
@@ -437,7 +437,8 @@ def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
     surfaces at the wavelength and its source), field and object vergence, with its rim and
     pupil grids: a render's diffraction rule and its PSF-kick tables trace the same zones
     (the chief ray, the rim and a pupil grid, ~0.15 s a zone). Its results are read, never
-    written, by their users; the LRU keeps the last FIELD_MEMO_SIZE."""
+    written, by their users; the LRU keeps the last FIELD_MEMO_SIZE, and their grids up to
+    MEMO_MAX_SAMPLES (bounded memory)."""
     m = model_at_wavelength(model, wavelength_nm)
     key = (m.source, m.surface_array(float64=True).tobytes(), float(m.wavelength_nm), float(field_deg),
            float(object_vergence_D))
@@ -450,7 +451,8 @@ def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
     return fw
 
 
-FIELD_MEMO_SIZE = 32
+FIELD_MEMO_SIZE = 16        # wavefronts kept: a render's zones (7 for the default framing) and a few more
+MEMO_MAX_SAMPLES = 160      # grids up to this size are kept with their wavefront (<= 1 MB each; at most ~50 MB in all)
 _FIELD_MEMO: dict = {}
 
 
