@@ -26,8 +26,6 @@ from .resources import kernels_dir
 from .structs import c_header
 
 
-
-
 class DeviceError(RuntimeError):
     pass
 

@@ -456,6 +456,18 @@ def _prebuild_table_program(model, device):
     prebuild_program(*build_program_arguments(model.surface_array()), ctx=get_context(device)[0])
 
 
+def _prebuild_render_program(macros, geometry, device):
+    """Start compiling the render program while the host builds the diffraction and passing-pupil
+    tables (a cold start). Its macros are the effects' and the pupil table's kind (region_for's
+    choice, needs_azimuth); a pupil_table= of another size is symmetric: a wrong guess only
+    wastes the background build."""
+    from .device import get_context, prebuild_program
+    from .pupil_region import needs_azimuth
+
+    prebuild_program(RENDER_PROGRAM, {**macros, "PUPIL_REGION_AZIMUTH": needs_azimuth(geometry.model.surface_array())},
+                     ctx=get_context(device)[0])
+
+
 def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, resolution, spp, irradiance, pupil,
             accommodation, device, seed, time_limit, projection, progress, orientation, pixel_filter, tile_pixels,
             effects, sampler, noise, noise_floor, max_spp, pupil_table, colour):
@@ -506,14 +518,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     if macros.get("HAVE_INTERREFLECTION"):
         macros["MAX_BOUNCES"] = cs.max_bounces       # a valued macro: the bounce cap
     state.mark("effects")
-    from .device import get_context, prebuild_program
-    from .pupil_region import needs_azimuth
-
-    # the render program compiles in the background while the host builds the tables below
-    # (a cold start); the pupil-region table's kind (region_for's choice) is its one other macro
-    # (a pupil_table= of another size is symmetric: a wrong guess only wastes the background build)
-    prebuild_program(RENDER_PROGRAM, {**macros, "PUPIL_REGION_AZIMUTH": needs_azimuth(geometry.model.surface_array())},
-                     ctx=get_context(device)[0])
+    _prebuild_render_program(macros, geometry, device)
     dplan = _diffraction(geometry, proj, sc, fx, progress)   # its tables, before any kernel
     state.mark("diffraction")
 
