@@ -436,24 +436,21 @@ class _RenderState:
         return image
 
 
-def _prebuild_programs_before_the_scene(device):
-    """Start compiling, in the background, the program the host launches first: the BVH's
-    (the diffraction rule's depth probe), while the scene loads. OpenCL builds release the GIL;
-    on a cold start the compile (~0.8 s with PoCL) overlaps the host's stages, warm the rebuild
-    from PoCL's cache (~0.05 s) overlaps the scene load."""
+def _prebuild_table_programs(sc, model, device):
+    """Start compiling, in the background, the programs the host stages launch before the render
+    program: the BVH's (the diffraction rule's depth probe) and the passing-pupil table's build
+    (needed on a new eye configuration; otherwise a rebuild from the driver's cache on the other
+    core). OpenCL builds release the GIL: on a cold start their compiles (0.6-0.9 s each with
+    PoCL) overlap the projection and the diffraction rule. Called once the scene and the eye
+    have been read and checked: bad settings are refused before anything reaches the device."""
     from .bvh import BVH_PROGRAM
-    from .device import get_context, prebuild_program
-
-    prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
-
-
-def _prebuild_table_program(model, device):
-    """Start compiling the passing-pupil table's build program (needed on a new eye
-    configuration; otherwise a wasted background rebuild, ~0.05 s on the other core)."""
     from .device import get_context, prebuild_program
     from .pupil_region import build_program_arguments
 
-    prebuild_program(*build_program_arguments(model.surface_array()), ctx=get_context(device)[0])
+    ctx = get_context(device)[0]
+    if len(sc.faces):
+        prebuild_program(*BVH_PROGRAM, ctx=ctx)
+    prebuild_program(*build_program_arguments(model.surface_array()), ctx=ctx)
 
 
 def _prebuild_render_program(macros, geometry, device):
@@ -494,10 +491,9 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     if spp_eff != int(spp):
         print(f"retinacl: spp {spp} rounded up to {spp_eff} (whole blocks of {min(SOBOL_BLOCK, spp_eff)} samples of the "
               f"sample sequence)", file=sys.stderr)
-    _prebuild_programs_before_the_scene(device)
     sc, model, default_view, cs = _scene_and_eye(scene, eye, accommodation, pupil, colour, overrides)
     state.mark("scene_and_eye")
-    _prebuild_table_program(model, device)
+    _prebuild_table_programs(sc, model, device)
 
     # ---------------------------------------------------------------- 2. film, effects
     from .fixation import fixating_pose

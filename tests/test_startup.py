@@ -119,6 +119,7 @@ def test_a_render_uses_the_program_it_prebuilt(monkeypatch):
         return real(ctx, source, options, includes)
 
     monkeypatch.setattr(device, "_build", counting)
+    monkeypatch.setattr(device, "_PENDING", {})     # not the builds other tests' renders left unclaimed
     render_source = device.program_source(RENDER_PROGRAM)
     for eye_name in ("navarro", "liou_brennan"):
         calls.clear()
