@@ -6,7 +6,8 @@ OpenBLAS splits such a product over every core, and its threads spin while they 
 device PoCL's worker threads, still spinning after the render's first kernel launches (the
 BVH's depth probe), want the same cores. On this 2-core machine the products took ~0.14 s each
 instead of ~2 ms (pyinstrument, cold start of the default render: cell_masses 0.99 s against
-0.08 s with one BLAS thread). threadpoolctl limits the BLAS pool for the duration of a block.
+0.08 s with one BLAS thread). threadpoolctl limits the BLAS pool for the duration of a block;
+the pool is the process's, so BLAS in other threads of the process is limited meanwhile too.
 """
 
 from __future__ import annotations

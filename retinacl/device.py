@@ -200,8 +200,12 @@ def build_program(entry_files, features: dict | None = None, ctx=None, extra_inc
     """Build (or fetch from cache) the program made of `entry_files` (kernel file names); one
     that ``prebuild_program`` started is waited for (its build error raised here)."""
     args = _build_arguments(entry_files, features, ctx, extra_include)
-    pending = _PENDING.pop(args, None)
-    return pending.result() if pending is not None else _build(*args)
+    pending = _PENDING.get(args)
+    if pending is None:
+        return _build(*args)
+    program = pending.result()      # interrupted (Ctrl-C): the build stays pending, for the next
+    _PENDING.pop(args, None)        # call and for finish_background_builds
+    return program
 
 
 def prebuild_program(entry_files, features: dict | None = None, ctx=None, extra_include: list[str] | None = None):

@@ -861,6 +861,26 @@ def build_on_device_azimuthal(geometry: RetinaGeometry, ctx, queue, n_u: int = N
 _MEMORY: dict = {}
 
 
+def _region_key(geometry: RetinaGeometry, device_name: str) -> tuple[str, bool]:
+    """(cache key, azimuthal) of the table region_for gives: keyed by the float32 surfaces the
+    tracer sees, the table size, the device and the source of the build."""
+    surfaces = geometry.model.surface_array()
+    azimuthal = needs_azimuth(surfaces)
+    sizes = f"az {N_U_AZ} {N_AZ} {N_PSI_AZ} {N_LINES} {LINE_STEP} {N_SEARCH} {N_BISECT_AZ}" if azimuthal else \
+        f"{N_U} {N_PSI}"
+    h = hashlib.sha256(surfaces.tobytes())
+    h.update(f"{sizes} {device_name} {source_fingerprint()}".encode())
+    return h.hexdigest(), azimuthal
+
+
+def region_is_cached(geometry: RetinaGeometry, device_name: str = "") -> bool:
+    """Whether region_for has this table in memory or on disk (it then launches no build)."""
+    from .resources import cache_dir
+
+    key, _ = _region_key(geometry, device_name)
+    return key in _MEMORY or (cache_dir("pupil_region") / f"{key}.npz").exists()
+
+
 def region_for(geometry: RetinaGeometry, ctx, queue, device_name: str = ""):
     """The table of an eye configuration (PupilRegion for a rotationally symmetric eye,
     AzimuthalPupilRegion otherwise): from memory, from the disk cache
@@ -871,13 +891,7 @@ def region_for(geometry: RetinaGeometry, ctx, queue, device_name: str = ""):
     from . import cache
     from .resources import cache_dir
 
-    surfaces = geometry.model.surface_array()
-    azimuthal = needs_azimuth(surfaces)
-    sizes = f"az {N_U_AZ} {N_AZ} {N_PSI_AZ} {N_LINES} {LINE_STEP} {N_SEARCH} {N_BISECT_AZ}" if azimuthal else \
-        f"{N_U} {N_PSI}"
-    h = hashlib.sha256(surfaces.tobytes())
-    h.update(f"{sizes} {device_name} {source_fingerprint()}".encode())
-    key = h.hexdigest()
+    key, azimuthal = _region_key(geometry, device_name)
     if key not in _MEMORY:
         path = cache_dir("pupil_region") / f"{key}.npz"
         a = cache.load_npz(path, ("frames", "residual", "cdf"))   # an unreadable entry: removed, a miss

@@ -436,21 +436,30 @@ class _RenderState:
         return image
 
 
-def _prebuild_table_programs(sc, model, device):
-    """Start compiling, in the background, the programs the host stages launch before the render
-    program: the BVH's (the diffraction rule's depth probe) and the passing-pupil table's build
-    (needed on a new eye configuration; otherwise a rebuild from the driver's cache on the other
-    core). OpenCL builds release the GIL: on a cold start their compiles (0.6-0.9 s each with
-    PoCL) overlap the projection and the diffraction rule. Called once the scene and the eye
-    have been read and checked: bad settings are refused before anything reaches the device."""
+def _prebuild_bvh_program(sc, model, cs, overrides, device):
+    """Start compiling, in the background, the BVH's program when the diffraction rule or plan
+    will cast the image's depth probe with it (a scene with geometry, a monochrome render,
+    diffraction not forced off, a rotationally symmetric eye). OpenCL builds release the GIL:
+    on a cold start the compile (0.6-0.9 s with PoCL) overlaps the projection and the rule.
+    Called once the scene and the eye have been read and checked: bad settings are refused
+    before anything reaches the device."""
     from .bvh import BVH_PROGRAM
     from .device import get_context, prebuild_program
-    from .pupil_region import build_program_arguments
 
-    ctx = get_context(device)[0]
-    if len(sc.faces):
-        prebuild_program(*BVH_PROGRAM, ctx=ctx)
-    prebuild_program(*build_program_arguments(model.surface_array()), ctx=ctx)
+    if len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False \
+            and model.asymmetry() is None:
+        prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
+
+
+def _prebuild_table_program(geometry, device):
+    """Start compiling the passing-pupil table's build program when the table is not cached
+    (a new eye configuration): it overlaps the diffraction rule."""
+    from .device import get_context, prebuild_program
+    from .pupil_region import build_program_arguments, region_is_cached
+
+    ctx, _, info = get_context(device)
+    if not region_is_cached(geometry, f"{info.name} [{info.platform}]"):
+        prebuild_program(*build_program_arguments(geometry.model.surface_array()), ctx=ctx)
 
 
 def _prebuild_render_program(macros, geometry, device):
@@ -493,7 +502,12 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
               f"sample sequence)", file=sys.stderr)
     sc, model, default_view, cs = _scene_and_eye(scene, eye, accommodation, pupil, colour, overrides)
     state.mark("scene_and_eye")
-    _prebuild_table_programs(sc, model, device)
+    if cs.decision.spectral and model.asymmetry() is not None:
+        name, key, value = model.asymmetry()
+        raise ValueError(f"{model.source}: [[surface]] {name!r} key {key!r} = {value!r}: spectral rendering needs a "
+                         f"rotationally symmetric eye (its passing-pupil table for every wavelength is the symmetric "
+                         f"one); render this eye monochrome (--effect dispersion=off, or --wavelength NM)")
+    _prebuild_bvh_program(sc, model, cs, overrides, device)
 
     # ---------------------------------------------------------------- 2. film, effects
     from .fixation import fixating_pose
@@ -502,6 +516,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     proj = _projection(model, sc, retina, center, center_point, fov_deg, fov_mm, resolution, projection, orientation,
                        default_view)
     geometry = proj.geometry
+    _prebuild_table_program(geometry, device)
     from .render_film import RGB_LUMA, XYZ_LMS_LUMA
 
     fx = _effects(sc, proj, irradiance, overrides, cs)

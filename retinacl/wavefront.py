@@ -348,7 +348,7 @@ class FieldWavefront:
         the square root of its start-plane irradiance, ``start_irradiance``)."""
         if samples < 8:
             raise FieldError(f"pupil grid of {samples} samples: use at least 8")
-        if like is None and samples <= MEMO_MAX_SAMPLES:
+        if like is None:
             if ("grid", samples) not in self._memo:
                 self._memo["grid", samples] = self._pupil_grid(samples, None)
             return self._memo["grid", samples]
@@ -437,22 +437,31 @@ def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
     surfaces at the wavelength and its source), field and object vergence, with its rim and
     pupil grids: a render's diffraction rule and its PSF-kick tables trace the same zones
     (the chief ray, the rim and a pupil grid, ~0.15 s a zone). Its results are read, never
-    written, by their users; the LRU keeps the last FIELD_MEMO_SIZE, and their grids up to
-    MEMO_MAX_SAMPLES (bounded memory)."""
+    written, by their users; it holds its own copy of the model (an edit of the caller's object
+    afterwards changes its key, not the shared wavefront). The LRU keeps at most
+    FIELD_MEMO_SIZE wavefronts and FIELD_MEMO_BYTES of their grids (bounded memory)."""
+    import copy
+
     m = model_at_wavelength(model, wavelength_nm)
     key = (m.source, m.surface_array(float64=True).tobytes(), float(m.wavelength_nm), float(field_deg),
            float(object_vergence_D))
     fw = _FIELD_MEMO.pop(key, None)
     if fw is None:
-        fw = FieldWavefront(m, field_deg, None, object_vergence_D)
+        fw = FieldWavefront(copy.deepcopy(m), field_deg, None, object_vergence_D)
     _FIELD_MEMO[key] = fw                 # most recently used last
-    while len(_FIELD_MEMO) > FIELD_MEMO_SIZE:
+    while len(_FIELD_MEMO) > 1 and (len(_FIELD_MEMO) > FIELD_MEMO_SIZE or _memo_bytes() > FIELD_MEMO_BYTES):
         del _FIELD_MEMO[next(iter(_FIELD_MEMO))]
     return fw
 
 
-FIELD_MEMO_SIZE = 16        # wavefronts kept: a render's zones (7 for the default framing) and a few more
-MEMO_MAX_SAMPLES = 160      # grids up to this size are kept with their wavefront (<= 1 MB each; at most ~50 MB in all)
+def _memo_bytes() -> int:
+    """Bytes of the pupil grids the shared wavefronts hold."""
+    return sum(sum(a.nbytes for a in vars(g).values() if isinstance(a, np.ndarray))
+               for fw in _FIELD_MEMO.values() for k, g in fw._memo.items() if k[0] == "grid")
+
+
+FIELD_MEMO_SIZE = 16                # wavefronts kept: a render's zones (7 for the default framing) and more
+FIELD_MEMO_BYTES = 64 * 2 ** 20     # their grids' memory (a 64-sample grid is 0.14 MB, a 512-sample one 8.7 MB)
 _FIELD_MEMO: dict = {}
 
 

@@ -117,6 +117,10 @@ def test_bad_wavelengths_are_refused_before_any_work(monkeypatch):
         render(wavelength_pdf="flat", progress=False)
     with pytest.raises(ValueError, match="give one or the other"):
         render(spectral=True, wavelength_nm=550.0, progress=False)
+    import asymmetric_eyes      # an eye without rotational symmetry: named, not an IndexError deep in the tables
+
+    with pytest.raises(ValueError, match=r"'decentration_mm' = \[-?0\.5, 0\.0\].*rotationally symmetric.*dispersion=off"):
+        render(eye=asymmetric_eyes.decentred_pupil(), spectral=True, progress=False)
 
 
 def test_containing_region_holds_the_passing_set_at_every_wavelength(cl_context):

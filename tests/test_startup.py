@@ -42,6 +42,14 @@ def test_field_wavefront_is_shared_per_configuration(navarro):
     assert wavefront.field_wavefront(navarro.configured(pupil_mm=4.0), 10.0) is not a
     assert wavefront.field_wavefront(navarro, 10.0, object_vergence_D=1.0) is not a
     assert a.pupil_grid(64) is a.pupil_grid(64) and a.rim() is a.rim()
+    # the shared wavefront keeps its own model: editing the caller's object afterwards changes
+    # what it asks for next, not the wavefront others get for the unedited configuration
+    edited = eye.load("navarro")
+    b = wavefront.field_wavefront(edited, 14.0)
+    edited.stop.decentration_mm = (0.5, 0.0)
+    assert wavefront.field_wavefront(eye.load("navarro"), 14.0) is b
+    np.testing.assert_array_equal(b.model.surface_array(), eye.load("navarro").surface_array())
+    assert wavefront.field_wavefront(edited, 14.0) is not b
     # a memoised grid is the grid a fresh instance traces
     fresh = wavefront.FieldWavefront(navarro, 10.0).pupil_grid(64)
     np.testing.assert_array_equal(fresh.opd_mm, a.pupil_grid(64).opd_mm)
@@ -126,4 +134,17 @@ def test_a_render_uses_the_program_it_prebuilt(monkeypatch):
         render(eye=eye_name, resolution=16, spp=1, progress=False, effects={"diffraction": False})
         built = [options for source, options in calls if source == render_source]
         assert len(built) == 1, built
-        assert not any(source == render_source for (_, source, _, _) in device._PENDING), eye_name
+        # every background build was claimed: none was started that this render did not need
+        # (the BVH's is not: diffraction is off; the table's only for a table not cached)
+        assert not device._PENDING, (eye_name, [a[1][-80:] for a in device._PENDING])
+
+
+def test_region_is_cached_tells_whether_region_for_would_build(cl_context):
+    from retinacl import pupil_region
+    from retinacl.retina import RetinaGeometry
+
+    ctx, queue = cl_context[:2]
+    geometry = RetinaGeometry.from_model(eye.load("navarro").configured(pupil_mm=3.21))
+    assert not pupil_region.region_is_cached(geometry, "startup-test device")
+    pupil_region.region_for(geometry, ctx, queue, "startup-test device")
+    assert pupil_region.region_is_cached(geometry, "startup-test device")
