@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .eye_trace import trace_reference
+from . import trace64
 from .paraxial import analyse
 
 START_Z_MM = -2.0   # rays start on this plane in front of the cornea
@@ -37,7 +37,7 @@ def sunflower(n: int, radius: float = 1.0):
 
 
 def _stop_crossing(front, z_stop, o, d):
-    res = trace_reference(front, o, d) if len(front) else None
+    res = trace64.trace(front, o, d) if len(front) else None
     if res is not None:
         o, d, ok = res.position, res.direction, res.ok
     else:

@@ -185,7 +185,7 @@ def geometric_spot(model, field_deg, wavelength_nm, vergence_D, fw0=None):
     """The ray-traced PSF (what the renderer computes without diffraction): rays on a square grid
     of the start plane over the entrance pupil, from the object at vergence_D, their retina points
     on the tangent plane at P' (x sagittal, y meridional, mm) and power weights."""
-    fw = FieldWavefront(model, field_deg, wavelength_nm, object_vergence_D=vergence_D)
+    fw = field_wavefront(model, field_deg, wavelength_nm, vergence_D)     # the rule's own at the focus vergence
     rim = (fw0 or fw).rim(64)
     e = rim.entrance[rim.ok]
     lo, hi = e.min(axis=0) - 0.02, e.max(axis=0) + 0.02

@@ -83,8 +83,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .blas_threads import single_threaded_blas
-from . import paraxial, psf, structs
-from .eye_trace import trace_reference
+from . import paraxial, psf, structs, trace64
 from .resources import cache_dir
 from .retina import RetinaGeometry
 from .status import Status
@@ -217,7 +216,7 @@ def passing_solid_angle(fw: FieldWavefront, n_dir: int = N_DIRECTIONS, n_bisect:
         ok = s2 < 1.0
         d = (-ab[:, :1] * fw.axis_x - ab[:, 1:] * fw.axis_y
              + np.sqrt(np.maximum(1.0 - s2, 0.0))[:, None] * fw.normal)
-        res = trace_reference(surfaces, np.broadcast_to(fw.image_point, d.shape), d, reverse=True)
+        res = trace64.trace(surfaces, np.broadcast_to(fw.image_point, d.shape), d, reverse=True)
         return (ok & (res.status == Status.OK)).reshape(r.shape)
 
     if not passes(np.zeros((n_dir, 1)))[0, 0]:

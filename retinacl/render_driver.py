@@ -436,19 +436,22 @@ class _RenderState:
         return image
 
 
-def _prebuild_bvh_program(sc, model, cs, overrides, device):
-    """Start compiling, in the background, the BVH's program when the diffraction rule or plan
-    will cast the image's depth probe with it (a scene with geometry, a monochrome render,
-    diffraction not forced off, a rotationally symmetric eye). OpenCL builds release the GIL:
-    on a cold start the compile (0.6-0.9 s with PoCL) overlaps the projection and the rule.
-    Called once the scene and the eye have been read and checked: bad settings are refused
-    before anything reaches the device."""
+def _prebuild_rule_programs(sc, model, cs, overrides, device):
+    """Start compiling, in the background, the programs of the diffraction rule and plan when they
+    will run (a scene with geometry, a monochrome render, diffraction not forced off, a rotationally
+    symmetric eye): the BVH's, which casts the image's depth probe, and the float64 eye trace of
+    their wave optics (retinacl.trace64; used only where the rule's rows are not cached). OpenCL
+    builds release the GIL: on a cold start the compiles (0.6-0.9 s and 0.5 s with PoCL) overlap
+    the projection and the rule. Called once the scene and the eye have been read and checked:
+    bad settings are refused before anything reaches the device."""
+    from . import trace64
     from .bvh import BVH_PROGRAM
     from .device import get_context, prebuild_program
 
     if len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False \
             and model.asymmetry() is None:
         prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
+        trace64.prebuild()
 
 
 def _prebuild_table_program(geometry, device):
@@ -507,7 +510,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
         raise ValueError(f"{model.source}: [[surface]] {name!r} key {key!r} = {value!r}: spectral rendering needs a "
                          f"rotationally symmetric eye (its passing-pupil table for every wavelength is the symmetric "
                          f"one); render this eye monochrome (--effect dispersion=off, or --wavelength NM)")
-    _prebuild_bvh_program(sc, model, cs, overrides, device)
+    _prebuild_rule_programs(sc, model, cs, overrides, device)
 
     # ---------------------------------------------------------------- 2. film, effects
     from .fixation import fixating_pose

@@ -57,7 +57,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from . import conicoid, paraxial
+from . import conicoid, paraxial, trace64
 from .aim import aim, field_direction
 from .eye_trace import trace_reference
 from .status import Status
@@ -198,7 +198,7 @@ class FieldWavefront:
         else:
             directions = origins - self.source_point
             opl_start = self.n_object * np.linalg.norm(directions, axis=-1)
-        res = trace_reference(self.surfaces, origins, directions, record_path=True)
+        res = trace64.trace(self.surfaces, origins, directions, record_path=True)
         W, Q, ok = self._refer(res, self.surfaces)
         W = W - opl_start
         at_stop = res.path[self.i_stop + 1][:, :2] - self.stop_centre
@@ -225,7 +225,7 @@ class FieldWavefront:
             directions = np.broadcast_to(self.direction, origins.shape)
         else:
             directions = origins - self.source_point
-        res = trace_reference(self.real_surfaces, origins, directions)
+        res = trace64.trace(self.real_surfaces, origins, directions)
         return res.position, res.status == Status.OK
 
     def start_irradiance(self, p) -> np.ndarray:

@@ -1,0 +1,118 @@
+"""float64 eye traces on the device, for the host's wave optics.
+
+The diffraction rule and the PSF-kick tables trace tens of thousands of rays per call
+(pupil grids, geometric spots, passing sets): ``eye_trace.trace_reference`` spends about
+400 ns per ray and surface there on numpy's temporaries, ~1 s of a first render. The same
+trace in float64 on the OpenCL device (kernels/eye_trace64.cl, one ray per work-item, the
+numpy twin's order of operations, no FMA contraction) takes a few milliseconds per call.
+
+``trace`` is a drop-in for ``trace_reference`` on what the wave optics trace: one wavelength,
+homogeneous media, centred untilted surfaces. It falls back to ``trace_reference`` for small
+calls (below MIN_DEVICE_RAYS the launch costs more than numpy), for gradient-index or tilted
+rows, on a device without float64, and when ``RETINACL_HOST_TRACE=numpy`` (A/B checks).
+tests/test_trace64.py compares the two on random and adversarial rays.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from .eye_trace import TraceResult, trace_reference
+
+MIN_DEVICE_RAYS = 512
+STRIDE = 16     # doubles per packed surface row (SURFACE64_STRIDE in kernels/eye_trace64.cl)
+PROGRAM = ["eye_trace64.cl"]
+WORK_GROUP = 64
+
+
+def device_eligible(surfaces) -> bool:
+    """Whether the device trace handles these rows: no gradient-index media, no tilted or
+    decentred frames (the renderer's float32 kernels cover those; the wave optics need
+    rotational symmetry anyway)."""
+    return not (np.any(np.asarray(surfaces["grin_steps"]) > 0) or np.any(np.asarray(surfaces["frame"]) > 0))
+
+
+def pack_rows(surfaces) -> np.ndarray:
+    """The rows as the kernel reads them: STRIDE doubles each (kernels/eye_trace64.cl)."""
+    s = np.asarray(surfaces)
+    out = np.zeros((len(s), STRIDE), np.float64)
+    for k, name in enumerate(("c", "conic", "z_vertex", "semi_diameter2", "n_before", "n_after", "decenter_x",
+                              "decenter_y", "cos_extent", "kind", "n_asphere")):
+        out[:, k] = s[name]
+    out[:, 11:15] = np.asarray(s["asphere"], np.float64)[:, :4]
+    return out
+
+
+def _device():
+    """(ctx, queue) of the default device when it has float64, else None (cached)."""
+    if not _DEVICE:
+        from .device import get_context
+
+        ctx, queue, info = get_context()
+        _DEVICE.append((ctx, queue) if info.fp64 else None)
+    return _DEVICE[0]
+
+
+_DEVICE: list = []
+
+
+def prebuild() -> None:
+    """Start the kernel's build in the background (device.prebuild_program) when the device
+    trace will be used."""
+    if os.environ.get("RETINACL_HOST_TRACE", "").lower() == "numpy" or _device() is None:
+        return
+    from .device import prebuild_program
+
+    prebuild_program(PROGRAM, ctx=_device()[0])
+
+
+def use_device(surfaces, n_rays: int) -> bool:
+    if n_rays < MIN_DEVICE_RAYS or os.environ.get("RETINACL_HOST_TRACE", "").lower() == "numpy":
+        return False
+    return device_eligible(surfaces) and _device() is not None
+
+
+def trace(surfaces, origins, directions, reverse: bool = False, record_path: bool = False) -> TraceResult:
+    """``eye_trace.trace_reference(surfaces, origins, directions, reverse, record_path)`` (float64
+    rows of EyeModel.surface_array(float64=True)), on the device where it can (module docstring)."""
+    o = np.ascontiguousarray(np.array(origins, dtype=np.float64, ndmin=2))
+    d = np.ascontiguousarray(np.array(np.broadcast_to(directions, o.shape), dtype=np.float64))
+    if not use_device(surfaces, len(o)):
+        return trace_reference(surfaces, o, d, reverse, record_path)
+    return _trace_device(surfaces, o, d, reverse, record_path)
+
+
+def _trace_device(surfaces, o, d, reverse, record_path) -> TraceResult:
+    import pyopencl as cl
+
+    from .device import build_program, kernel
+
+    ctx, queue = _device()
+    n, rows = len(o), len(surfaces)
+    steps = rows - 1 if reverse else rows
+    program = build_program(PROGRAM, ctx=ctx)
+    mf = cl.mem_flags
+    b_o = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
+    b_d = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
+    b_rows = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pack_rows(surfaces))
+    out_o, out_d = np.empty_like(o), np.empty_like(d)
+    out_s = np.empty(n, np.int32)
+    path = np.empty((steps + 1, n, 3), np.float64) if record_path else np.empty(1, np.float64)
+    r_o = cl.Buffer(ctx, mf.WRITE_ONLY, out_o.nbytes)
+    r_d = cl.Buffer(ctx, mf.WRITE_ONLY, out_d.nbytes)
+    r_s = cl.Buffer(ctx, mf.WRITE_ONLY, out_s.nbytes)
+    r_p = cl.Buffer(ctx, mf.WRITE_ONLY, path.nbytes)
+    global_size = -(-n // WORK_GROUP) * WORK_GROUP       # one work-group size: PoCL specialises a kernel per size
+    kernel(program, "trace_eye_rays64")(queue, (global_size,), (WORK_GROUP,), b_o, b_d, b_rows, np.int32(rows), np.int32(bool(reverse)),
+                                        np.int32(n), np.int32(bool(record_path)), r_o, r_d, r_s, r_p)
+    cl.enqueue_copy(queue, out_o, r_o)
+    cl.enqueue_copy(queue, out_d, r_d)
+    cl.enqueue_copy(queue, out_s, r_s)
+    if record_path:
+        cl.enqueue_copy(queue, path, r_p)
+    queue.finish()
+    if not record_path:
+        return TraceResult(out_o, out_d, out_s)
+    return TraceResult(out_o, out_d, out_s, path, np.full((steps, n), np.nan))
