@@ -76,16 +76,19 @@ def aim(model, direction, stop_points):
     # pupil or field, as at the chief-ray table's edge, where it once took all NEWTON_STEPS).
     live = np.arange(n)
     failed = np.zeros(n, np.int64)        # consecutive steps without a traced crossing
+    # The crossing and its two finite-difference neighbours are traced in one call (rays are
+    # independent: the same numbers as three calls, a third of the per-call cost).
     for _ in range(NEWTON_STEPS):
-        f, ok = crossing(xy[live], live)
+        k = len(live)
+        here = xy[live]
+        f3, ok3 = crossing(np.concatenate([here, here + [STEP_MM, 0.0], here + [0.0, STEP_MM]]), np.tile(live, 3))
+        f, ok, fx, fy = f3[:k], ok3[:k], f3[k:2 * k], f3[2 * k:]
         err = f - target[live]
         failed[live] = np.where(ok, 0, failed[live] + 1)
         done = (ok & (np.max(np.abs(err), axis=-1) < CONVERGED_MM)) | (failed[live] >= HOPELESS_STEPS)
-        live, err, f = live[~done], err[~done], f[~done]
+        live, err, f, fx, fy = live[~done], err[~done], f[~done], fx[~done], fy[~done]
         if not len(live):
             break
-        fx, _ = crossing(xy[live] + [STEP_MM, 0.0], live)
-        fy, _ = crossing(xy[live] + [0.0, STEP_MM], live)
         J = np.stack([(fx - f) / STEP_MM, (fy - f) / STEP_MM], axis=-1)  # J[:, i, j] = d f_i / d xy_j
         det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
         det = np.where(np.abs(det) > 1e-12, det, 1e-12)
