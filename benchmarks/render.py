@@ -15,7 +15,8 @@
    from the image's metadata.
 4. Start-up of the default `retinacl render`: cold A (retinacl's caches and PoCL's kernel
    cache empty: POCL_CACHE_DIR set to an empty folder), cold B (retinacl's caches empty,
-   PoCL's warm), warm; then a new eye configuration with every other cache warm (--pupil 3.5,
+   PoCL's warm) and, as its peer in the same run, cold B with the wave optics traced by the numpy
+   twin (RETINACL_HOST_TRACE=numpy, retinacl.trace64), warm; then a new eye configuration with every other cache warm (--pupil 3.5,
    --accommodation 0.5: what changing them costs) and the warm render with diffraction off
    (what the effect costs); the host overhead is the process's wall time less the kernel time.
    (Python's own bytecode cache is left as the environment has it: PYTHONDONTWRITEBYTECODE
@@ -159,6 +160,9 @@ def startup(repeats):
         cold_a = dict(base, RETINACL_CACHE_DIR=cache + "/a", POCL_CACHE_DIR=pocl)
         rows["cold_A_all_caches_empty"] = timed_cli([], cold_a)
         rows["cold_B_retinacl_caches_empty_pocl_warm"] = timed_cli([], dict(base, RETINACL_CACHE_DIR=cache + "/b"))
+        # the same with the wave optics traced by the numpy twin (retinacl.trace64's peer)
+        rows["cold_B_host_trace_numpy"] = timed_cli([], dict(base, RETINACL_CACHE_DIR=cache + "/bn",
+                                                             RETINACL_HOST_TRACE="numpy"))
         warm_env = dict(base, RETINACL_CACHE_DIR=cache + "/b")
         warm = [timed_cli([], warm_env) for _ in range(repeats)]
         rows["warm"] = min(warm, key=lambda r: r["wall_seconds"])

@@ -46,12 +46,16 @@ def pack_rows(surfaces) -> np.ndarray:
 
 
 def _device():
-    """(ctx, queue) of the default device when it has float64, else None (cached)."""
+    """(ctx, queue) of the default device when it has float64, else None (cached): no OpenCL
+    platform at all leaves the wave optics on numpy, as before the device trace."""
     if not _DEVICE:
-        from .device import get_context
+        from .device import DeviceError, get_context
 
-        ctx, queue, info = get_context()
-        _DEVICE.append((ctx, queue) if info.fp64 else None)
+        try:
+            ctx, queue, info = get_context()
+        except DeviceError:
+            info = None
+        _DEVICE.append((ctx, queue) if info is not None and info.fp64 else None)
     return _DEVICE[0]
 
 
@@ -87,12 +91,20 @@ def trace(surfaces, origins, directions, reverse: bool = False, record_path: boo
 def _trace_device(surfaces, o, d, reverse, record_path) -> TraceResult:
     import pyopencl as cl
 
-    from .device import build_program, kernel
+    from .device import KernelBuildError, build_program, kernel
 
     ctx, queue = _device()
     n, rows = len(o), len(surfaces)
     steps = rows - 1 if reverse else rows
-    program = build_program(PROGRAM, ctx=ctx)
+    try:
+        program = build_program(PROGRAM, ctx=ctx)
+    except KernelBuildError as exc:      # a driver that refuses the program: numpy from now on, said once
+        import warnings
+
+        warnings.warn(f"retinacl: the float64 device trace does not build on this device; the wave optics "
+                      f"trace on the host (numpy) instead: {str(exc).splitlines()[0]}", RuntimeWarning)
+        _DEVICE[0] = None
+        return trace_reference(surfaces, o, d, reverse, record_path)
     mf = cl.mem_flags
     b_o = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
     b_d = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)

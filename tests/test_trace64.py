@@ -116,3 +116,40 @@ def test_trace_falls_back_to_numpy(monkeypatch):
     a = trace64.trace(s, o, [0.0, 0.0, 1.0])
     b = trace_reference(s, o, np.tile([0.0, 0.0, 1.0], (big, 1)))
     assert np.array_equal(a.status, b.status) and np.max(np.abs(a.position - b.position)) <= TOLERANCE_MM
+
+
+def test_a_program_the_driver_refuses_leaves_the_wave_optics_on_numpy(monkeypatch):
+    from retinacl import device
+
+    if trace64._device() is None:
+        pytest.skip("no float64 OpenCL device")
+
+    def refuse(*args, **kwargs):
+        raise device.KernelBuildError("OpenCL build failed (options -I...):\nno double here")
+
+    monkeypatch.setattr(device, "build_program", refuse)
+    monkeypatch.setattr(trace64, "_DEVICE", list(trace64._DEVICE))
+    s = eye.load("navarro").surface_array(float64=True)
+    o = np.tile([0.0, 0.5, -3.0], (trace64.MIN_DEVICE_RAYS, 1))
+    with pytest.warns(RuntimeWarning, match="float64 device trace does not build"):
+        a = trace64.trace(s, o, [0.0, 0.0, 1.0])
+    assert trace64._device() is None and not trace64.use_device(s, 10 ** 6)
+    b = trace_reference(s, o, np.tile([0.0, 0.0, 1.0], (len(o), 1)))
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.status, b.status)
+
+
+def test_the_diffraction_rule_row_is_the_same_with_either_engine(monkeypatch):
+    """The rule's whole row at 10 deg (pupil grid, FFT PSF, geometric spot, MTF and EE50 errors) from
+    the device trace and from the numpy twin: equal (Navarro has no asphere terms: bit for bit)."""
+    from retinacl import diffraction, wavefront
+
+    if trace64._device() is None:
+        pytest.skip("no float64 OpenCL device")
+    model = eye.load("navarro")
+    rows = []
+    for engine in ("device", "numpy"):
+        monkeypatch.setenv("RETINACL_HOST_TRACE", engine)
+        monkeypatch.setattr(wavefront, "_FIELD_MEMO", type(wavefront._FIELD_MEMO)())   # no shared wavefronts
+        rows.append(diffraction.blur_ratio(model, 10.0, geometric=True, max_cpd=30.0))
+    assert rows[0] == rows[1]
+    assert rows[0]["geometric_max_mtf_error"] > 0.0 and rows[0]["pupil_samples"] >= 32
