@@ -380,9 +380,8 @@ class EyeModel:
                          grin_steps=0, grin_scale=0.0, grin_shift=0.0, grin=np.zeros(grin_media.N_COEFF)))
         dtype = structs.float64_twin(structs.SURFACE_DTYPE) if float64 else structs.SURFACE_DTYPE
         out = np.zeros(len(rows), dtype)
-        for k, row in enumerate(rows):
-            for name, value in row.items():
-                out[k][name] = value
+        for name in rows[0]:           # a column at a time (per-record assignment cost ~0.5 ms a call)
+            out[name] = [row[name] for row in rows]
         return out
 
     # ------------------------------------------------------------ dict form
