@@ -7,8 +7,9 @@
    refract.refract) for what the wave optics trace: homogeneous media at one wavelength,
    centred untilted conicoids with optional even-asphere terms, the iris, the retina. Each
    statement keeps numpy's order of operations and the program contracts nothing into FMAs,
-   so that, IEEE double arithmetic being correctly rounded, results match the numpy twin to
-   rounding (tests/test_trace64.py). One ray per work-item, scalar double.
+   so that, IEEE double arithmetic being correctly rounded, results equal the numpy twin's bit
+   for bit; only the asphere terms' powers (pown against libm's pow) may differ in the last
+   bits (tests/test_trace64.py). One ray per work-item, scalar double.
 
    Surface rows: SURFACE64_STRIDE doubles (retinacl/trace64.py packs them):
    c, conic, z_vertex, semi_diameter2, n_before, n_after, decenter_x, decenter_y,
@@ -138,7 +139,6 @@ inline int intersect64(double3 p, double3 d, const Surface64* s, double* t_hit)
     roots64(p, d, s, &lo, &hi, &A);
     lo = refine64(p, d, s, A, lo);
     hi = refine64(p, d, s, A, hi);
-#ifdef HAVE_ASPHERE
     if (s->n_asphere > 0) {
         bool ahead_lo = ahead64(lo), ahead_hi = ahead64(hi);
         double start = ahead_lo ? lo : (ahead_hi ? hi : -p.z / (d.z != 0.0 ? d.z : 1.0));
@@ -149,7 +149,6 @@ inline int intersect64(double3 p, double3 d, const Surface64* s, double* t_hit)
         lo = r1;
         hi = r2;
     }
-#endif
     *t_hit = 0.0;
     bool reached = false;
     double roots[2] = {lo, hi};
@@ -180,12 +179,10 @@ inline double3 unit64(double3 v)
 /* conicoid.normal: unit normal at local point h, toward -z at the vertex. */
 inline double3 normal64(double3 h, const Surface64* s)
 {
-#ifdef HAVE_ASPHERE
     if (s->n_asphere > 0) {
         double ds = sag_slope64(h.x * h.x + h.y * h.y, s).y;
         return unit64((double3)(2.0 * h.x * ds, 2.0 * h.y * ds, -1.0));
     }
-#endif
     return unit64((double3)(s->c * h.x, s->c * h.y, (1.0 + s->conic) * s->c * h.z - 1.0));
 }
 

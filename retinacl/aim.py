@@ -3,7 +3,7 @@
 Because the cornea lies in front of the iris, a ray that is to cross the pupil at a
 chosen point must be found iteratively. Start from the paraxial entrance pupil (the
 stop's image), then Newton's method on the stop-plane crossing with a finite-difference
-Jacobian, vectorised over rays (float64 reference tracer).
+Jacobian, vectorised over rays (float64 traces: retinacl.trace64, on the device from 8 rays).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def aim(model, direction, stop_points):
     live = np.arange(n)
     failed = np.zeros(n, np.int64)        # consecutive steps without a traced crossing
     # The crossing and its two finite-difference neighbours are traced in one call (rays are
-    # independent: the same numbers as three calls, a third of the per-call cost).
+    # independent: the same numbers as three calls on the same engine, a third of the per-call cost).
     for _ in range(NEWTON_STEPS):
         k = len(live)
         here = xy[live]

@@ -249,11 +249,14 @@ def _source_fingerprint() -> str:
         import hashlib
         from pathlib import Path
 
+        from . import trace64
+
         here = Path(__file__).parent     # the files, not the modules: importing mtf costs scipy.fft (~0.3 s)
         h = hashlib.sha1()
         for name in ("psf", "mtf", "psf_kick", "wavefront"):
             h.update((here / f"{name}.py").read_bytes())
         h.update(Path(__file__).read_bytes())
+        h.update(trace64.source_fingerprint().encode())
         _FINGERPRINT.append(h.hexdigest()[:16])
     return _FINGERPRINT[0]
 

@@ -315,6 +315,7 @@ def _zone_key(model, field_deg, wavelength_nm, vergences, size, pupil_samples) -
     h.update(np.array([FORMAT_VERSION, field_deg, m.wavelength_nm, size, pupil_samples or 0, MIN_PUPIL_SAMPLES,
                        TARGET_STEP_WAVES, WARP_AIRY, WARP_EE50, N_DIRECTIONS, PUPIL_SAMPLES_STEP], np.float64).tobytes())
     h.update(np.asarray(vergences, np.float64).tobytes())
+    h.update(trace64.source_fingerprint().encode())      # the zone's rays are traced on the device
     return h.hexdigest()[:24]
 
 

@@ -440,7 +440,8 @@ def _prebuild_rule_programs(sc, model, cs, overrides, device):
     """Start compiling, in the background, the programs of the diffraction rule and plan when they
     will run (a scene with geometry, a monochrome render, diffraction not forced off, a rotationally
     symmetric eye): the BVH's, which casts the image's depth probe, and the float64 eye trace of
-    their wave optics (retinacl.trace64; used only where the rule's rows are not cached). OpenCL
+    the wave optics and ray aiming (retinacl.trace64: the rule's rows, the PSF-kick tables and the
+    chief-ray tables where they are not cached; a warm render only loads it from PoCL's cache). OpenCL
     builds release the GIL: on a cold start the compiles (0.6-0.9 s and 0.5 s with PoCL) overlap
     the projection and the rule. Called once the scene and the eye have been read and checked:
     bad settings are refused before anything reaches the device."""

@@ -230,11 +230,14 @@ def _fingerprint(model) -> str:
     of the reference tracer and aiming (a change of either rebuilds)."""
     from pathlib import Path
 
+    from . import trace64
+
     h = hashlib.sha1(model.surface_array(float64=True).tobytes())
     h.update(f"{CHIEF_FIELD_STEP_DEG} {CHIEF_FIELD_LIMIT_DEG}".encode())
     here = Path(__file__).parent
     for name in ("aim.py", "eye_trace.py", "conicoid.py", "refract.py", "retina.py"):
         h.update((here / name).read_bytes())
+    h.update(trace64.source_fingerprint().encode())     # aiming traces on the device
     return h.hexdigest()
 
 

@@ -17,15 +17,35 @@ tests/test_trace64.py compares the two on random and adversarial rays.
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy as np
 
 from .eye_trace import TraceResult, trace_reference
 
 MIN_DEVICE_RAYS = 8
+OPEN_RAYS = 512      # the least rays for which trace() opens the device (use_device)
 STRIDE = 16     # doubles per packed surface row (SURFACE64_STRIDE in kernels/eye_trace64.cl)
 PROGRAM = ["eye_trace64.cl"]
 WORK_GROUP = 64
+
+
+def source_fingerprint() -> str:
+    """Hash of this module and its kernel: part of the keys of the on-disk results traced with it
+    (chief-ray tables, the diffraction rule's rows, the PSF-kick tables), so that a change rebuilds them."""
+    if not _FINGERPRINT:
+        import hashlib
+        from pathlib import Path
+
+        from .resources import kernels_dir
+
+        h = hashlib.sha1(Path(__file__).read_bytes())
+        h.update((kernels_dir() / PROGRAM[0]).read_bytes())
+        _FINGERPRINT.append(h.hexdigest()[:16])
+    return _FINGERPRINT[0]
+
+
+_FINGERPRINT: list[str] = []
 
 
 def device_eligible(surfaces) -> bool:
@@ -50,11 +70,13 @@ def _device():
     """(ctx, queue) of the default device when it has float64, else None (cached): no OpenCL
     platform at all leaves the wave optics on numpy, as before the device trace."""
     if not _DEVICE:
+        import pyopencl as cl
+
         from .device import DeviceError, get_context
 
         try:
             ctx, queue, info = get_context()
-        except DeviceError:
+        except (DeviceError, cl.Error):     # no platform, or a default device that fails to open
             info = None
         _DEVICE.append((ctx, queue) if info is not None and info.fp64 else None)
     return _DEVICE[0]
@@ -74,7 +96,12 @@ def prebuild() -> None:
 
 
 def use_device(surfaces, n_rays: int) -> bool:
-    if n_rays < MIN_DEVICE_RAYS or os.environ.get("RETINACL_HOST_TRACE", "").lower() == "numpy":
+    """Whether trace() runs these rays on the device. A call below OPEN_RAYS does not open the
+    device itself (a context and the program cost ~0.13 s, ~0.7 s with PoCL's cache empty): a
+    one-off aim of a few rays stays on numpy until something larger, or a render, has opened it."""
+    if n_rays < MIN_DEVICE_RAYS or len(surfaces) == 0 or os.environ.get("RETINACL_HOST_TRACE", "").lower() == "numpy":
+        return False
+    if not _DEVICE and n_rays < OPEN_RAYS:
         return False
     return device_eligible(surfaces) and _device() is not None
 
@@ -86,7 +113,11 @@ def trace(surfaces, origins, directions, reverse: bool = False, record_path: boo
     d = np.ascontiguousarray(np.array(np.broadcast_to(directions, o.shape), dtype=np.float64))
     if not use_device(surfaces, len(o)):
         return trace_reference(surfaces, o, d, reverse, record_path)
-    return _trace_device(surfaces, o, d, reverse, record_path)
+    with _LOCK:        # one kernel object per program: its arguments are set, then it is enqueued
+        return _trace_device(surfaces, o, d, reverse, record_path)
+
+
+_LOCK = threading.Lock()
 
 
 def _trace_device(surfaces, o, d, reverse, record_path) -> TraceResult:
