@@ -124,48 +124,111 @@ def _lattice(proj, reach_px: float = 2.0):
     return (float(ecc[keep].min()), float(ecc[keep].max())), nyquist, points[ok][keep]
 
 
-def image_vergences(proj, scene, points=None):
+def image_vergences(proj, scene):
     """(lo, hi) object vergences (D) the image sees: 1 / the distance along the chief rays of a
     lattice of film points (from the paraxial entrance pupil's centre into the scene, its BVH),
     0 where they miss into a background that is not black; None when they see nothing that
-    shines (a black background only). The rule and the plan of one render ask for the same
-    film and scene objects: the last answer is kept for them (a BVH cast, ~20 ms warm)."""
-    if points is None and _LAST_VERGENCES and _LAST_VERGENCES[0] is proj and _LAST_VERGENCES[1] is scene:
-        return _LAST_VERGENCES[2]
-    v = _image_vergences(proj, scene, points)
-    if points is None:
-        _LAST_VERGENCES[:] = [proj, scene, v]
-    return v
+    shines (a black background only). Cached on disk (cache_dir("depth_probe"), _DepthProbe):
+    a warm render reads it in ~1 ms instead of building the BVH and the BVH program (~40 ms)."""
+    probe = _depth_probe(proj, scene)
+    if probe.vergences is _UNKNOWN:
+        probe.vergences = probe.cast()
+        probe.write()
+    return probe.vergences
 
 
-_LAST_VERGENCES: list = []     # [projection, scene, (lo, hi) or None] of the last render
+def depth_probe_will_cast(proj, scene) -> bool:
+    """Whether image_vergences(proj, scene) will cast through the BVH: not when its answer was
+    read from the disk cache, nor for an image that covers no retina point (it raises
+    DiffractionError)."""
+    try:
+        return _depth_probe(proj, scene).vergences is _UNKNOWN
+    except DiffractionError:
+        return False
 
 
-def _image_vergences(proj, scene, points):
-    from .bvh import build_bvh, intersect
-    from .fixation import fixating_pose
-    from .paraxial import analyse
-    from .scene import eye_to_scene
+_UNKNOWN = object()
+PROBE_VERSION = 1     # of what _DepthProbe stores (part of its key)
 
-    if points is None:
+
+class _DepthProbe:
+    """The depth probe's chief rays in scene space and its cache entry, read when there. The key
+    holds everything the answer depends on: the rays (the lattice of film points, the fixating
+    pose, the entrance pupil), the scene's triangles, whether its background shines, the device
+    the cast runs on (bvh.intersect's default) and the source of the BVH kernels."""
+
+    def __init__(self, proj, scene):
+        import hashlib
+
+        from .device import get_context
+        from .fixation import fixating_pose
+        from .paraxial import analyse
+        from .resources import cache_dir, kernels_dir
+        from .scene import eye_to_scene
+
+        self.scene = scene
+        self.background = scene.background is not None and float(np.max(scene.background)) > 0
         points = _lattice(proj)[2]
-    v = []
-    background = scene.background is not None and float(np.max(scene.background)) > 0
-    if len(scene.faces):
         pose = fixating_pose(scene.eye, proj.geometry.model)    # the pose the kernel renders with (fixation.py)
         ep = np.array([0.0, 0.0, analyse(proj.geometry.model).entrance_pupil.z_mm])
-        o = eye_to_scene(pose, ep)
+        self.origin = eye_to_scene(pose, ep)
         d = eye_to_scene(pose, proj.geometry.direction_of_point(points), direction=True)
-        d /= np.linalg.norm(d, axis=-1, keepdims=True)
-        hits = intersect(build_bvh(scene.vertices, scene.faces), np.broadcast_to(o, d.shape), d)
-        t = np.asarray(hits["t"], np.float64)
-        hit = np.isfinite(t) & (t > 0)
-        v = list(1.0 / t[hit])
-        if background and not hit.all():
-            v.append(0.0)
-    elif background:
-        v = [0.0]
-    return (float(min(v)), float(max(v))) if v else None
+        self.directions = d / np.linalg.norm(d, axis=-1, keepdims=True)
+        info = get_context()[2]
+        h = hashlib.sha1(f"depth probe v{PROBE_VERSION} {info.name} [{info.platform}] {self.background}".encode())
+        for a in (scene.vertices, scene.faces, self.origin, self.directions):
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.dtype} {a.shape}".encode() + a.tobytes())
+        for f in sorted(kernels_dir().glob("*.cl")):    # the BVH kernels and what they include
+            h.update(f.name.encode() + f.read_bytes())
+        self.path = cache_dir("depth_probe") / f"{h.hexdigest()[:24]}.npz"
+        self.vergences = self._read()
+
+    def cast(self):
+        """The answer, cast through the scene's BVH on the default device."""
+        from .bvh import build_bvh, intersect
+
+        v = []
+        if len(self.scene.faces):
+            d = self.directions
+            hits = intersect(build_bvh(self.scene.vertices, self.scene.faces), np.broadcast_to(self.origin, d.shape), d)
+            t = np.asarray(hits["t"], np.float64)
+            hit = np.isfinite(t) & (t > 0)
+            v = list(1.0 / t[hit])
+            if self.background and not hit.all():
+                v.append(0.0)
+        elif self.background:
+            v = [0.0]
+        return (float(min(v)), float(max(v))) if v else None
+
+    def _read(self):
+        """The cached answer, or _UNKNOWN (no entry, or an unreadable one: removed, retinacl.cache)."""
+        from . import cache
+
+        arrays = cache.load_npz(self.path, ("vergences",))
+        if arrays is None:
+            return _UNKNOWN
+        v = arrays["vergences"]
+        if v.shape not in ((0,), (2,)) or v.dtype != np.float64:
+            cache.discard(self.path, f"vergences of shape {v.shape} and dtype {v.dtype}")
+            return _UNKNOWN
+        return (float(v[0]), float(v[1])) if len(v) else None
+
+    def write(self):
+        from . import cache
+
+        cache.save_npz(self.path, vergences=np.array(self.vergences or [], np.float64))
+
+
+def _depth_probe(proj, scene) -> _DepthProbe:
+    """The probe of this film and scene: the rule and the plan of one render (and the prebuild's
+    check) ask for the same objects, so the last one is kept."""
+    if not (_LAST_PROBE and _LAST_PROBE[0] is proj and _LAST_PROBE[1] is scene):
+        _LAST_PROBE[:] = [proj, scene, _DepthProbe(proj, scene)]
+    return _LAST_PROBE[2]
+
+
+_LAST_PROBE: list = []     # [projection, scene, _DepthProbe] of the last render
 
 
 def zone_fields(f_min: float, f_max: float, max_field: float) -> np.ndarray:

@@ -436,20 +436,25 @@ class _RenderState:
         return image
 
 
-def _prebuild_rule_programs(sc, model, cs, overrides, device):
+def _prebuild_rule_programs(sc, proj, cs, overrides, device):
     """Start compiling, in the background, the programs of the diffraction rule and plan when they
     will run (a scene with geometry, a monochrome render, diffraction not forced off, a rotationally
-    symmetric eye): the BVH's, which casts the image's depth probe, and the float64 eye trace of
-    their wave optics (retinacl.trace64; used only where the rule's rows are not cached). OpenCL
-    builds release the GIL: on a cold start the compiles (0.6-0.9 s and 0.5 s with PoCL) overlap
-    the projection and the rule. Called once the scene and the eye have been read and checked:
-    bad settings are refused before anything reaches the device."""
+    symmetric eye) and their depth probe is not cached: the BVH's, which casts the probe, and the
+    float64 eye trace of their wave optics (retinacl.trace64; used only where the rule's rows and
+    the PSF-kick tables are not cached). A cached probe was written by a render of this scene, eye
+    and film, which cached those rows and tables too: a warm render builds neither program (a
+    wrong guess builds the eye trace's when it is first used). OpenCL builds release the GIL: on
+    a cold start the compiles (0.6-0.9 s and 0.5 s with PoCL) overlap the rule's host work.
+    Called once the scene, the eye and the film have been read and checked: bad settings are
+    refused before anything reaches the device."""
     from . import trace64
     from .bvh import BVH_PROGRAM
     from .device import get_context, prebuild_program
+    from .render_diffraction import depth_probe_will_cast
 
+    model = proj.geometry.model
     if len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False \
-            and model.asymmetry() is None:
+            and model.asymmetry() is None and depth_probe_will_cast(proj, sc):
         prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
         trace64.prebuild()
 
@@ -510,7 +515,6 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
         raise ValueError(f"{model.source}: [[surface]] {name!r} key {key!r} = {value!r}: spectral rendering needs a "
                          f"rotationally symmetric eye (its passing-pupil table for every wavelength is the symmetric "
                          f"one); render this eye monochrome (--effect dispersion=off, or --wavelength NM)")
-    _prebuild_rule_programs(sc, model, cs, overrides, device)
 
     # ---------------------------------------------------------------- 2. film, effects
     from .fixation import fixating_pose
@@ -519,6 +523,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     proj = _projection(model, sc, retina, center, center_point, fov_deg, fov_mm, resolution, projection, orientation,
                        default_view)
     geometry = proj.geometry
+    _prebuild_rule_programs(sc, proj, cs, overrides, device)
     _prebuild_table_program(geometry, device)
     from .render_film import RGB_LUMA, XYZ_LMS_LUMA
 

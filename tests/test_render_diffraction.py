@@ -272,3 +272,52 @@ def test_light_spreads_by_its_own_objects_psf_across_a_silhouette():
     diff = a[0][band] - b[band]
     assert np.sqrt(np.mean(diff ** 2)) < 1.6 * noise * math.sqrt(2), (np.sqrt(np.mean(diff ** 2)), noise)
     assert abs(np.mean(diff)) < 0.01 * a[0].max()
+
+
+def _quad_scene(distance_m):
+    """An emissive 0.2 x 0.2 m quad on the line of sight, distance_m away, in a dim surround."""
+    return from_dict({"scene": {"name": "quad", "units": "relative", "background": 0.02},
+                      "eye": {"position": [0, 0, 0], "look_at": [0, 0, -1]},
+                      "material": [{"name": "e", "emission": 1.0}],
+                      "object": [{"type": "quad", "size": [0.2, 0.2], "material": "e",
+                                  "translate": [0.0, 0.0, -distance_m]}]})
+
+
+def test_the_depth_probe_is_cached_on_disk_and_misses_when_the_scene_changes(tmp_path, monkeypatch, caplog):
+    """image_vergences casts once per scene and film: a new process (memory cleared) reads the
+    answer from the disk cache without casting; a scene whose triangles moved casts again (a new
+    answer); an unreadable entry is removed with a warning and cast again (the same answer). The
+    render's prebuild check (depth_probe_will_cast) says each time whether it will cast."""
+    import logging
+
+    from retinacl import bvh, render_diffraction
+    from retinacl.render_film import make_projection
+    from retinacl.retina import RetinaGeometry
+
+    monkeypatch.setenv("RETINACL_CACHE_DIR", str(tmp_path))
+    casts = []
+    real = bvh.intersect
+    monkeypatch.setattr(bvh, "intersect", lambda *a, **k: casts.append(1) or real(*a, **k))
+    proj = make_projection(RetinaGeometry.from_model(eye.load("navarro")), 64, 64, "orthographic", 10.0, None,
+                           (0.0, 0.0))
+
+    def ask(scene):
+        monkeypatch.setattr(render_diffraction, "_LAST_PROBE", [])    # as in a new process
+        will_cast = render_diffraction.depth_probe_will_cast(proj, scene)
+        n = len(casts)
+        v = render_diffraction.image_vergences(proj, scene)
+        assert will_cast == (len(casts) > n)
+        return v, len(casts) > n
+
+    v2, cast = ask(_quad_scene(2.0))
+    assert cast and v2 == pytest.approx((0.0, 0.5), abs=0.01)      # the surround at 0 D, the quad at 0.5 D
+    assert ask(_quad_scene(2.0)) == (v2, False)
+    v4, cast = ask(_quad_scene(4.0))
+    assert cast and v4 == pytest.approx((0.0, 0.25), abs=0.01)
+    entry = render_diffraction._DepthProbe(proj, _quad_scene(4.0)).path
+    assert len(list(entry.parent.glob("*.npz"))) == 2
+    entry.write_bytes(b"not a cache entry")
+    with caplog.at_level(logging.WARNING, logger="retinacl.cache"):
+        assert ask(_quad_scene(4.0)) == (v4, True)
+    assert any(str(entry) in r.getMessage() and "unreadable" in r.getMessage() for r in caplog.records)
+    assert ask(_quad_scene(4.0)) == (v4, False)

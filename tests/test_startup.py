@@ -139,6 +139,34 @@ def test_a_render_uses_the_program_it_prebuilt(monkeypatch):
         assert not device._PENDING, (eye_name, [a[1][-80:] for a in device._PENDING])
 
 
+def test_a_warm_render_builds_only_the_render_program(monkeypatch):
+    """Rendered again (every cache warm: the depth probe, the rule's rows, the PSF-kick and
+    passing-pupil tables), a render with the diffraction rule builds neither the BVH program (the
+    probe is read from the disk cache) nor the float64 eye trace's (no wave optics run), in the
+    background or otherwise: only the render program, and nothing is left pending."""
+    from retinacl import device, render
+    from retinacl.render_driver import RENDER_PROGRAM
+
+    calls = []
+    real = device._build
+
+    def counting(ctx, source, options, includes=()):
+        calls.append(source)
+        return real(ctx, source, options, includes)
+
+    monkeypatch.setattr(device, "_build", counting)
+    monkeypatch.setattr(device, "_PENDING", {})
+    settings = dict(resolution=16, spp=1, progress=False)
+    render(**settings)
+    device.finish_background_builds()
+    calls.clear()
+    monkeypatch.setattr(device, "_PENDING", {})    # what the first render prebuilt and did not need
+    image = render(**settings)
+    assert "diffraction" in image.metadata["effects"] and "forced" not in image.metadata["effects"]["diffraction"]["reason"]
+    assert calls == [device.program_source(RENDER_PROGRAM)]
+    assert not device._PENDING
+
+
 def test_region_is_cached_tells_whether_region_for_would_build(cl_context):
     from retinacl import pupil_region
     from retinacl.retina import RetinaGeometry
