@@ -24,10 +24,15 @@ in one float32 (T, 3) array, and per texture an offset, width, height and wrap m
 
 from __future__ import annotations
 
+import hashlib
+import io
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from . import cache
+from .resources import cache_dir
 
 WRAP_MODES = {"repeat": 0, "clamp": 1}
 
@@ -79,38 +84,86 @@ _SRGB8_TO_LINEAR = None   # srgb_to_linear of the 256 8-bit codes k / 255, made 
 
 def srgb8_to_linear(codes) -> np.ndarray:
     """srgb_to_linear(codes / 255.0) of 8-bit codes, through a table of the 256 values (the
-    same float64 values, looked up: the power law on every texel of an eye chart cost ~20 ms)."""
+    same float64 values, looked up: the power law on every texel of an eye chart cost ~20 ms;
+    ndarray.take, ~4x faster than indexing the table with the codes)."""
     global _SRGB8_TO_LINEAR
     if _SRGB8_TO_LINEAR is None:
         _SRGB8_TO_LINEAR = srgb_to_linear(np.arange(256, dtype=np.float64) / 255.0)
-    return _SRGB8_TO_LINEAR[np.asarray(codes, dtype=np.uint8)]
+    return _SRGB8_TO_LINEAR.take(np.asarray(codes, dtype=np.uint8))
+
+
+def image_pixels(image) -> tuple[np.ndarray, bool]:
+    """(pixels, linear) of a PIL image, as texels_from_pixels reads them: 8-bit RGB codes (uint8
+    (H, W, 3), alpha dropped, grey replicated), the values in [0, 1] of a 16- or 32-bit integer
+    image, or a float image's values (linear: float images are not sRGB-encoded)."""
+    mode = image.mode
+    if mode in ("I;16", "I;16B", "I;16L", "I"):
+        return np.asarray(image, dtype=np.float64) / (65535.0 if mode.startswith("I;16") else 4294967295.0), False
+    if mode == "F":
+        return np.asarray(image, dtype=np.float64), True
+    return np.asarray(image.convert("RGB")), False
+
+
+def texels_from_pixels(pixels: np.ndarray, linear: bool, srgb: bool = True) -> np.ndarray:
+    """(H, W, 3) float64 linear texels from image_pixels' (pixels, linear)."""
+    if pixels.dtype == np.uint8:
+        return srgb8_to_linear(pixels) if srgb else pixels / 255.0
+    a = pixels if pixels.ndim == 3 else np.repeat(pixels[:, :, None], 3, axis=2)
+    return srgb_to_linear(a) if srgb and not linear else a.copy()
 
 
 def texels_from_image(image, srgb: bool = True) -> np.ndarray:
     """(H, W, 3) float64 linear texels from a PIL image (alpha dropped, grey replicated)."""
-    mode = image.mode
-    if mode in ("I;16", "I;16B", "I;16L", "I"):
-        a = np.asarray(image, dtype=np.float64) / (65535.0 if mode.startswith("I;16") else 4294967295.0)
-    elif mode == "F":
-        a = np.asarray(image, dtype=np.float64)
-        srgb = False   # float images are linear already
-    else:
-        codes = np.asarray(image.convert("RGB"))
-        if srgb:
-            return srgb8_to_linear(codes)
-        a = codes / 255.0
-    if a.ndim == 2:
-        a = np.repeat(a[:, :, None], 3, axis=2)
-    return srgb_to_linear(a) if srgb else a.copy()
+    return texels_from_pixels(*image_pixels(image), srgb)
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+TEXTURE_CACHE_KEYS = ("pixels", "linear", "mean")
 
 
 def load_texture(path: str | Path, srgb: bool = True, wrap: str = "repeat") -> Texture:
-    """Read an image file (any format pillow reads) into a linear :class:`Texture`."""
+    """Read an image file (any format pillow reads) into a linear :class:`Texture`.
+
+    A PNG's pixels and its texels' mean are cached (cache_dir("texture"), retinacl.cache: an
+    unreadable entry is removed and rebuilt), keyed by the file's bytes, pillow's version and
+    `srgb`: PNG is lossless, so those bytes decode to the same pixels every time, and a warm
+    scene load skips importing pillow and decoding (~45 ms for the eye chart's 14 rows). Other
+    formats (JPEG: the decoded values may depend on the decoder's build) are decoded each time."""
+    import PIL    # the package only (~1 ms, for its version); PIL.Image costs ~25 ms to import
+
+    data = Path(path).read_bytes()
+    if not data.startswith(PNG_SIGNATURE):
+        return Texture(texels_from_pixels(*_decoded_pixels(path), srgb), wrap, str(path))
+
+    def build():
+        pixels, linear = _decoded_pixels(io.BytesIO(data))
+        return pixels, linear, Texture(texels_from_pixels(pixels, linear, srgb), wrap, str(path))
+
+    def from_arrays(a):
+        mean = a["mean"]
+        if a["linear"].shape != () or mean.shape != (3,):
+            raise ValueError(f"linear of shape {a['linear'].shape}, mean of shape {mean.shape}")
+        t = Texture(texels_from_pixels(a["pixels"], bool(a["linear"]), srgb), wrap, str(path))
+        t._mean = mean
+        return a["pixels"], bool(a["linear"]), t
+
+    def to_arrays(v):
+        pixels, linear, t = v
+        return {"pixels": pixels, "linear": np.bool_(linear), "mean": t.mean()}
+
+    key = hashlib.sha256(f"{PIL.__version__} srgb={bool(srgb)} ".encode() + data).hexdigest()[:32]
+    (_, _, texture), _ = cache.load_or_build(cache_dir("texture") / f"{key}.npz", TEXTURE_CACHE_KEYS, build,
+                                             to_arrays, from_arrays)
+    return texture
+
+
+def _decoded_pixels(source) -> tuple[np.ndarray, bool]:
+    """image_pixels of the image in a file (a path or a file object)."""
     from PIL import Image
 
-    with Image.open(path) as im:
+    with Image.open(source) as im:
         im.load()
-        return Texture(texels_from_image(im, srgb), wrap, str(path))
+        return image_pixels(im)
 
 
 def _wrap_coordinate(t: np.ndarray, wrap: str) -> np.ndarray:

@@ -342,6 +342,52 @@ def test_srgb8_table_is_the_formula_bit_for_bit():
     assert np.array_equal(grey, srgb_to_linear(np.repeat(image[..., :1], 3, axis=2) / 255.0))
 
 
+def test_a_png_texture_is_decoded_once_and_its_cache_misses_when_the_file_changes(tmp_path, monkeypatch, caplog):
+    """load_texture caches a PNG's decoded pixels and mean by the file's bytes: a second load
+    decodes nothing and gives the same texels and mean bit for bit (srgb on and off, 8- and
+    16-bit); a file rewritten with other pixels misses; an unreadable entry is removed with a
+    warning and decoded again. Other formats are decoded every time."""
+    from retinacl import texture
+
+    monkeypatch.setenv("RETINACL_CACHE_DIR", str(tmp_path / "cache"))
+    decodes = []
+    real = texture._decoded_pixels
+    monkeypatch.setattr(texture, "_decoded_pixels", lambda source: decodes.append(1) or real(source))
+    rng = np.random.default_rng(5)
+    png = tmp_path / "t.png"
+
+    def load_twice(srgb):
+        n = len(decodes)
+        first = load_texture(png, srgb=srgb, wrap="clamp")
+        again = load_texture(png, srgb=srgb, wrap="clamp")
+        assert len(decodes) == n + 1
+        assert again.texels.dtype == np.float64 and np.array_equal(again.texels, first.texels)
+        assert np.array_equal(again.mean(), first.texels.reshape(-1, 3).mean(axis=0)) and again.wrap == "clamp"
+        return again
+
+    codes = rng.integers(0, 256, size=(9, 13, 3), dtype=np.uint8)
+    Image.fromarray(codes, "RGB").save(png)
+    for srgb in (True, False):
+        t = load_twice(srgb)
+        assert np.array_equal(t.texels, srgb_to_linear(codes / 255.0) if srgb else codes / 255.0)
+    Image.fromarray(255 - codes, "RGB").save(png)
+    assert np.array_equal(load_twice(True).texels, srgb_to_linear((255 - codes) / 255.0))
+    deep = rng.integers(0, 65536, size=(7, 5), dtype=np.uint16)
+    Image.fromarray(deep).save(png)
+    assert np.array_equal(load_twice(True).texels, srgb_to_linear(np.repeat(deep[..., None], 3, axis=2) / 65535.0))
+    for entry in (tmp_path / "cache" / "texture").glob("*.npz"):
+        entry.write_bytes(b"damaged")
+    with caplog.at_level(logging.WARNING, logger="retinacl.cache"):
+        n = len(decodes)
+        assert np.array_equal(load_texture(png).texels, srgb_to_linear(np.repeat(deep[..., None], 3, axis=2) / 65535.0))
+        assert len(decodes) == n + 1
+    assert any("unreadable" in r.getMessage() for r in caplog.records)
+    bmp = tmp_path / "t.bmp"
+    Image.fromarray(codes, "RGB").save(bmp)
+    n = len(decodes)
+    assert np.array_equal(load_texture(bmp).texels, load_texture(bmp).texels) and len(decodes) == n + 2
+
+
 def test_bilinear_hand_values():
     t = gradient()
     # texel (i, j) centre: u = (i + 0.5) / 4, v = 1 - (j + 0.5) / 2
