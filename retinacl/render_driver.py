@@ -576,9 +576,6 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
 
     # ---------------------------------------------------------------- 4. device scene, program
     surfaces = geometry.model.surface_array()   # the last row is the retina the kernel maps onto (flat or not)
-    program = build_program(RENDER_PROGRAM, macros, ctx=ctx)   # one build: both kernels
-    state.program = program
-    render_kernel = kernel(program, "render_pass")
     buf = lambda a, dtype=None: read_only_buffer(ctx, a, dtype, sc.source, info)
     ortho, angular, table = film.device_projection()
     r_header, r_frames, r_rows = region.to_device()
@@ -610,6 +607,11 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     params["exit_pupil_z"] = par.exit_pupil.z_mm
     params["exit_pupil_area"] = math.pi * (0.5 * par.exit_pupil.diameter_mm) ** 2
     params["rot"], params["eye"], params["background"] = rot, eye_position, background
+    # last in the stage: the program's background build (started once the effects were known)
+    # runs while the device scene is set up, instead of ahead of it
+    program = build_program(RENDER_PROGRAM, macros, ctx=ctx)   # one build: both kernels
+    state.program = program
+    render_kernel = kernel(program, "render_pass")
     state.mark("device_scene")
 
     from . import spots
