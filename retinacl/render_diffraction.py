@@ -46,6 +46,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .resources import cache_dir
+
 LATTICE = 33               # film points per axis whose eccentricities bound the image's
 MAX_VERGENCE_NODES = 8     # more nodes over the scene's depth: cut them to the band where diffraction matters
 SINGLE_VERGENCE_FRACTION = 0.25   # a scene within this fraction of a node step (0.05 waves of defocus): one node
@@ -137,6 +139,12 @@ def image_vergences(proj, scene):
     return probe.vergences
 
 
+def depth_probe_seen(scene, model) -> bool:
+    """Whether the disk cache holds a depth probe of this scene seen by this eye (_probe_group)
+    for some film: known before the film is made."""
+    return any(cache_dir("depth_probe").glob(f"{_probe_group(scene, model)}-*.npz"))
+
+
 def depth_probe_will_cast(proj, scene) -> bool:
     """Whether image_vergences(proj, scene) will cast through the BVH: not when its answer was
     read from the disk cache, nor for an image that covers no retina point (it raises
@@ -151,37 +159,61 @@ _UNKNOWN = object()
 PROBE_VERSION = 1     # of what _DepthProbe stores (part of its key)
 
 
+def _shines(background) -> bool:
+    return background is not None and float(np.max(background)) > 0
+
+
+def _probe_group(scene, model) -> str:
+    """The first parts of the probe's key: the scene (its triangles, whether its background
+    shines, the device the cast runs on (bvh.intersect's default) and the source of the BVH
+    kernels; kept for the last scene: a render asks up to three times), then the eye's optics
+    (its surfaces but the retina: a flat retina sees through the same eye)."""
+    import hashlib
+
+    from .device import get_context
+    from .resources import kernels_dir
+
+    if not (_LAST_SCENE_KEY and _LAST_SCENE_KEY[0] is scene):
+        info = get_context()[2]
+        h = hashlib.sha1(f"depth probe v{PROBE_VERSION} {info.name} [{info.platform}] {_shines(scene.background)}"
+                         .encode())
+        for a in (scene.vertices, scene.faces):
+            a = np.ascontiguousarray(a)
+            h.update(f"{a.dtype} {a.shape}".encode() + a.tobytes())
+        for f in sorted(kernels_dir().glob("*.cl")):    # the BVH kernels and what they include
+            h.update(f.name.encode() + f.read_bytes())
+        _LAST_SCENE_KEY[:] = [scene, h.hexdigest()[:24]]
+    optics = hashlib.sha1(model.surface_array(float64=True)[:-1].tobytes()).hexdigest()[:16]
+    return f"{_LAST_SCENE_KEY[1]}-{optics}"
+
+
+_LAST_SCENE_KEY: list = []     # [scene, its key]
+
+
 class _DepthProbe:
     """The depth probe's chief rays in scene space and its cache entry, read when there. The key
-    holds everything the answer depends on: the rays (the lattice of film points, the fixating
-    pose, the entrance pupil), the scene's triangles, whether its background shines, the device
-    the cast runs on (bvh.intersect's default) and the source of the BVH kernels."""
+    holds everything the answer depends on: its group (_probe_group: the scene, the eye), then
+    the rays (the lattice of film points, the fixating pose, the entrance pupil)."""
 
     def __init__(self, proj, scene):
         import hashlib
 
-        from .device import get_context
         from .fixation import fixating_pose
         from .paraxial import analyse
-        from .resources import cache_dir, kernels_dir
         from .scene import eye_to_scene
 
         self.scene = scene
-        self.background = scene.background is not None and float(np.max(scene.background)) > 0
+        self.background = _shines(scene.background)
         points = _lattice(proj)[2]
         pose = fixating_pose(scene.eye, proj.geometry.model)    # the pose the kernel renders with (fixation.py)
         ep = np.array([0.0, 0.0, analyse(proj.geometry.model).entrance_pupil.z_mm])
         self.origin = eye_to_scene(pose, ep)
         d = eye_to_scene(pose, proj.geometry.direction_of_point(points), direction=True)
         self.directions = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        info = get_context()[2]
-        h = hashlib.sha1(f"depth probe v{PROBE_VERSION} {info.name} [{info.platform}] {self.background}".encode())
-        for a in (scene.vertices, scene.faces, self.origin, self.directions):
-            a = np.ascontiguousarray(a)
-            h.update(f"{a.dtype} {a.shape}".encode() + a.tobytes())
-        for f in sorted(kernels_dir().glob("*.cl")):    # the BVH kernels and what they include
-            h.update(f.name.encode() + f.read_bytes())
-        self.path = cache_dir("depth_probe") / f"{h.hexdigest()[:24]}.npz"
+        h = hashlib.sha1()
+        for a in (self.origin, self.directions):
+            h.update(f"{a.dtype} {a.shape}".encode() + np.ascontiguousarray(a).tobytes())
+        self.path = cache_dir("depth_probe") / f"{_probe_group(scene, proj.geometry.model)}-{h.hexdigest()[:24]}.npz"
         self.vergences = self._read()
 
     def cast(self):

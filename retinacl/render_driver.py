@@ -436,25 +436,29 @@ class _RenderState:
         return image
 
 
-def _prebuild_rule_programs(sc, proj, cs, overrides, device):
+def _prebuild_rule_programs(sc, model, cs, overrides, device, proj=None):
     """Start compiling, in the background, the programs of the diffraction rule and plan when they
     will run (a scene with geometry, a monochrome render, diffraction not forced off, a rotationally
-    symmetric eye) and their depth probe is not cached: the BVH's, which casts the probe, and the
+    symmetric eye) and their depth probe will cast: the BVH's, which casts the probe, and the
     float64 eye trace of their wave optics (retinacl.trace64; used only where the rule's rows and
-    the PSF-kick tables are not cached). A cached probe was written by a render of this scene, eye
-    and film, which cached those rows and tables too: a warm render builds neither program (a
-    wrong guess builds the eye trace's when it is first used). OpenCL builds release the GIL: on
-    a cold start the compiles (0.6-0.9 s and 0.5 s with PoCL) overlap the rule's host work.
-    Called once the scene, the eye and the film have been read and checked: bad settings are
-    refused before anything reaches the device."""
+    the PSF-kick tables are not cached). Called twice: before the film is made (proj None) when
+    the probe's cache has never seen this scene through this eye (a cold start: the builds overlap
+    the film's chief-ray table too), then with the film when its own probe is not cached (a new
+    film of a scene and eye seen before; a build already started is not started again). A cached
+    probe was written by a render of this scene, eye and film, which cached the rule's rows and
+    tables too: a warm render builds neither program (a wrong guess builds the eye trace's when it
+    is first used). OpenCL builds release the GIL: the compiles (0.6-0.9 s and 0.5 s with PoCL,
+    cold) overlap the host's work. Called once the scene and the eye have been read and checked:
+    bad settings are refused before anything reaches the device."""
     from . import trace64
     from .bvh import BVH_PROGRAM
     from .device import get_context, prebuild_program
-    from .render_diffraction import depth_probe_will_cast
+    from .render_diffraction import depth_probe_seen, depth_probe_will_cast
 
-    model = proj.geometry.model
-    if len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False \
-            and model.asymmetry() is None and depth_probe_will_cast(proj, sc):
+    if not (len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False
+            and model.asymmetry() is None):
+        return
+    if (not depth_probe_seen(sc, model)) if proj is None else depth_probe_will_cast(proj, sc):
         prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
         trace64.prebuild()
 
@@ -515,6 +519,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
         raise ValueError(f"{model.source}: [[surface]] {name!r} key {key!r} = {value!r}: spectral rendering needs a "
                          f"rotationally symmetric eye (its passing-pupil table for every wavelength is the symmetric "
                          f"one); render this eye monochrome (--effect dispersion=off, or --wavelength NM)")
+    _prebuild_rule_programs(sc, model, cs, overrides, device)
 
     # ---------------------------------------------------------------- 2. film, effects
     from .fixation import fixating_pose
@@ -523,7 +528,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     proj = _projection(model, sc, retina, center, center_point, fov_deg, fov_mm, resolution, projection, orientation,
                        default_view)
     geometry = proj.geometry
-    _prebuild_rule_programs(sc, proj, cs, overrides, device)
+    _prebuild_rule_programs(sc, model, cs, overrides, device, proj)
     _prebuild_table_program(geometry, device)
     from .render_film import RGB_LUMA, XYZ_LMS_LUMA
 

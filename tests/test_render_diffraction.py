@@ -287,7 +287,8 @@ def test_the_depth_probe_is_cached_on_disk_and_misses_when_the_scene_changes(tmp
     """image_vergences casts once per scene and film: a new process (memory cleared) reads the
     answer from the disk cache without casting; a scene whose triangles moved casts again (a new
     answer); an unreadable entry is removed with a warning and cast again (the same answer). The
-    render's prebuild check (depth_probe_will_cast) says each time whether it will cast."""
+    render's prebuild checks say whether it will cast (depth_probe_will_cast) and, before the
+    film is made, whether the scene was ever probed through this eye (depth_probe_seen)."""
     import logging
 
     from retinacl import bvh, render_diffraction
@@ -303,13 +304,19 @@ def test_the_depth_probe_is_cached_on_disk_and_misses_when_the_scene_changes(tmp
 
     def ask(scene):
         monkeypatch.setattr(render_diffraction, "_LAST_PROBE", [])    # as in a new process
+        monkeypatch.setattr(render_diffraction, "_LAST_SCENE_KEY", [])
         will_cast = render_diffraction.depth_probe_will_cast(proj, scene)
         n = len(casts)
         v = render_diffraction.image_vergences(proj, scene)
         assert will_cast == (len(casts) > n)
         return v, len(casts) > n
 
+    model = proj.geometry.model
+    assert not render_diffraction.depth_probe_seen(_quad_scene(2.0), model)
     v2, cast = ask(_quad_scene(2.0))
+    assert render_diffraction.depth_probe_seen(_quad_scene(2.0), model)
+    assert not render_diffraction.depth_probe_seen(_quad_scene(4.0), model)
+    assert not render_diffraction.depth_probe_seen(_quad_scene(2.0), model.configured(pupil_mm=2.5))
     assert cast and v2 == pytest.approx((0.0, 0.5), abs=0.01)      # the surround at 0 D, the quad at 0.5 D
     assert ask(_quad_scene(2.0)) == (v2, False)
     v4, cast = ask(_quad_scene(4.0))
