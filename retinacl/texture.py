@@ -140,12 +140,14 @@ def load_texture(path: str | Path, srgb: bool = True, wrap: str = "repeat") -> T
         return pixels, linear, Texture(texels_from_pixels(pixels, linear, srgb), wrap, str(path))
 
     def from_arrays(a):
-        mean = a["mean"]
-        if a["linear"].shape != () or mean.shape != (3,):
-            raise ValueError(f"linear of shape {a['linear'].shape}, mean of shape {mean.shape}")
-        t = Texture(texels_from_pixels(a["pixels"], bool(a["linear"]), srgb), wrap, str(path))
+        pixels, mean = a["pixels"], a["mean"]
+        if pixels.dtype not in (np.uint8, np.float64) or pixels.ndim not in (2, 3) or a["linear"].shape != () \
+                or mean.shape != (3,) or mean.dtype != np.float64:
+            raise ValueError(f"pixels {pixels.dtype} {pixels.shape}, linear {a['linear'].shape}, mean {mean.dtype} "
+                             f"{mean.shape}")
+        t = Texture(texels_from_pixels(pixels, bool(a["linear"]), srgb), wrap, str(path))
         t._mean = mean
-        return a["pixels"], bool(a["linear"]), t
+        return pixels, bool(a["linear"]), t
 
     def to_arrays(v):
         pixels, linear, t = v
