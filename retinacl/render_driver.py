@@ -436,21 +436,30 @@ class _RenderState:
         return image
 
 
-def _prebuild_rule_programs(sc, model, cs, overrides, device):
+def _prebuild_rule_programs(sc, model, cs, overrides, device, proj=None):
     """Start compiling, in the background, the programs of the diffraction rule and plan when they
     will run (a scene with geometry, a monochrome render, diffraction not forced off, a rotationally
-    symmetric eye): the BVH's, which casts the image's depth probe, and the float64 eye trace of
-    the wave optics and ray aiming (retinacl.trace64: the rule's rows, the PSF-kick tables and the
-    chief-ray tables where they are not cached; a warm render only loads it from PoCL's cache). OpenCL
-    builds release the GIL: on a cold start the compiles (0.6-0.9 s and 0.5 s with PoCL) overlap
-    the projection and the rule. Called once the scene and the eye have been read and checked:
+    symmetric eye) and their depth probe will cast: the BVH's, which casts the probe, and the
+    float64 eye trace of their wave optics and ray aiming (retinacl.trace64; used only where the
+    rule's rows, the PSF-kick tables and the chief-ray tables are not cached). Called twice: before
+    the film is made (proj None) when the probe's cache has never seen this scene through this eye
+    (a cold start: the builds overlap the film's chief-ray table too), then with the film when its
+    own probe is not cached (a new film of a scene and eye seen before; a build already started is
+    not started again). A cached
+    probe was written by a render of this scene, eye and film, which cached the rule's rows and
+    tables too: a warm render builds neither program (a wrong guess builds the eye trace's when it
+    is first used). OpenCL builds release the GIL: the compiles (0.6-0.9 s and 0.5 s with PoCL,
+    cold) overlap the host's work. Called once the scene and the eye have been read and checked:
     bad settings are refused before anything reaches the device."""
     from . import trace64
     from .bvh import BVH_PROGRAM
     from .device import get_context, prebuild_program
+    from .render_diffraction import depth_probe_seen, depth_probe_will_cast
 
-    if len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False \
-            and model.asymmetry() is None:
+    if not (len(sc.faces) and not cs.decision.spectral and overrides.get("diffraction") is not False
+            and model.asymmetry() is None):
+        return
+    if (not depth_probe_seen(sc, model)) if proj is None else depth_probe_will_cast(proj, sc):
         prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
         trace64.prebuild()
 
@@ -520,6 +529,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     proj = _projection(model, sc, retina, center, center_point, fov_deg, fov_mm, resolution, projection, orientation,
                        default_view)
     geometry = proj.geometry
+    _prebuild_rule_programs(sc, model, cs, overrides, device, proj)
     _prebuild_table_program(geometry, device)
     from .render_film import RGB_LUMA, XYZ_LMS_LUMA
 
@@ -572,9 +582,6 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
 
     # ---------------------------------------------------------------- 4. device scene, program
     surfaces = geometry.model.surface_array()   # the last row is the retina the kernel maps onto (flat or not)
-    program = build_program(RENDER_PROGRAM, macros, ctx=ctx)   # one build: both kernels
-    state.program = program
-    render_kernel = kernel(program, "render_pass")
     buf = lambda a, dtype=None: read_only_buffer(ctx, a, dtype, sc.source, info)
     ortho, angular, table = film.device_projection()
     r_header, r_frames, r_rows = region.to_device()
@@ -606,6 +613,11 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
     params["exit_pupil_z"] = par.exit_pupil.z_mm
     params["exit_pupil_area"] = math.pi * (0.5 * par.exit_pupil.diameter_mm) ** 2
     params["rot"], params["eye"], params["background"] = rot, eye_position, background
+    # last in the stage: the program's background build (started once the effects were known)
+    # runs while the device scene is set up, instead of ahead of it
+    program = build_program(RENDER_PROGRAM, macros, ctx=ctx)   # one build: both kernels
+    state.program = program
+    render_kernel = kernel(program, "render_pass")
     state.mark("device_scene")
 
     from . import spots
