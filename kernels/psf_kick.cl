@@ -4,7 +4,7 @@
    retinacl/psf_kick.py, whose docstring gives the estimator and the data layout).
 
    Use (one sample): delta ~ h (psf_kick_sample), q = p - delta on the tangent plane at p
-   (psf_kick_source_point), one ray from q toward the chief rays' aim point
+   (psf_kick_source_point_packet), one ray from q toward the chief rays' aim point
    (psf_kick_chief_direction), traced out of the eye and shaded; weight n_v^2 G(p)
    (psf_kick_zone). The ray from q gathers the object point whose image spreads, by h, onto p.
 
@@ -17,6 +17,8 @@
    the tabulated piecewise-uniform (in s) density. */
 #ifndef RETINACL_PSF_KICK_CL
 #define RETINACL_PSF_KICK_CL
+
+#include "packet.cl"
 
 #define PSF_KICK_ONE_MINUS_EPS 0x1.fffffep-1f
 
@@ -172,13 +174,18 @@ inline float2 psf_kick_zone(float u, int band, const PsfKickHeader* h, __global 
 
 /* q = p - delta on the tangent plane at p (normal n into the eye, radial unit vector r of p):
    e_s = z x r, e_m = -r projected on the plane. The retina's sag across a PSF window
-   (delta^2 / 2R: 0.1 um at 50 um on a 12 mm sphere) is left out. */
-inline float3 psf_kick_source_point(float3 p, float3 n, float2 radial, float2 delta)
+   (delta^2 / 2R: 0.1 um at 50 um on a 12 mm sphere) is left out. For a packet (the render
+   kernel's form: the same formulas lane by lane; the kick's lane loop spent ~0.3 s of the
+   default render's 1.25 s kernel on this and the chief direction in scalar code, writing lanes
+   through memory). */
+inline vec3P psf_kick_source_point_packet(vec3P p, vec3P n, floatP rx, floatP ry, floatP dx, floatP dy)
 {
-    float3 e_s = (float3)(-radial.y, radial.x, 0.0f);
-    float3 m = (float3)(-radial.x, -radial.y, 0.0f);
-    float3 e_m = normalize(m - dot(m, n) * n);
-    return p - delta.x * e_s - delta.y * e_m;
+    vec3P m = vec3P_make(-rx, -ry, (floatP)(0.0f));
+    vec3P e = sub3P(m, scale3P(dot3P(m, n), n));
+    floatP len = sqrt(dot3P(e, e));
+    vec3P e_m = vec3P_make(e.x / len, e.y / len, e.z / len);
+    /* e_s = (-ry, rx, 0) */
+    return vec3P_make(p.x - dx * (-ry) - dy * e_m.x, p.y - dx * rx - dy * e_m.y, p.z - dy * e_m.z);
 }
 
 /* Unit direction from retina point q toward the chief rays' aim point (aim_r along q's radial
@@ -189,6 +196,19 @@ inline float3 psf_kick_chief_direction(float3 q, float aim_r, float aim_z)
     float2 radial = rho > 0.0f ? (float2)(q.x, q.y) / rho : (float2)(1.0f, 0.0f);
     float3 to = (float3)(aim_r * radial.x, aim_r * radial.y, aim_z) - q;
     return normalize(to);
+}
+
+/* psf_kick_chief_direction for a packet (hypot written out as sqrt(x^2 + y^2)). */
+inline vec3P psf_kick_chief_direction_packet(vec3P q, floatP aim_r, float aim_z)
+{
+    floatP rho = sqrt(q.x * q.x + q.y * q.y);
+    intP off = rho > 0.0f;
+    floatP safe = off ? rho : (floatP)(1.0f);
+    floatP cx = off ? q.x / safe : (floatP)(1.0f);
+    floatP cy = off ? q.y / safe : (floatP)(0.0f);
+    vec3P to = vec3P_make(aim_r * cx - q.x, aim_r * cy - q.y, (floatP)(aim_z) - q.z);
+    floatP len = sqrt(dot3P(to, to));
+    return vec3P_make(to.x / len, to.y / len, to.z / len);
 }
 
 #endif

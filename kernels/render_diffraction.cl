@@ -127,8 +127,9 @@ inline intP diffraction_kick_packet(DiffractionPixel* dif, uint2 key, uint pixel
     floatP x0, x1, rx, ry;
     sequence_block_sample_2d_packet(&dif->seq, k0, &x0, &x1);
     floatP u = retina_param_of_point_packet(*o, retina, dif->h.param_kind, &rx, &ry);
+    /* lane by lane: the table lookups (data-dependent searches); then the geometry as a packet */
     intP kicked = (intP)(0);
-    vec3P q = *o, dq = *d;
+    floatP dx = (floatP)(0.0f), dy = (floatP)(0.0f), aim_r = (floatP)(0.0f);
     for (int k = 0; k < PACKET_WIDTH; ++k) {
         float2 delta;
         int b = lane_intP(band, k);
@@ -136,17 +137,19 @@ inline intP diffraction_kick_packet(DiffractionPixel* dif, uint2 key, uint pixel
             || !psf_kick_sample(laneP(u, k), dif->vergence, b, (float2)(laneP(x0, k), laneP(x1, k)), &dif->h,
                                 dif->data, &delta))
             continue;
-        float3 p = lane3P(*o, k);
-        float3 qk = psf_kick_source_point(p, lane3P(nr, k), (float2)(laneP(rx, k), laneP(ry, k)), delta);
-        float2 zone = psf_kick_zone(laneP(u, k), b, &dif->h, dif->data);
-        set_lane3P(&q, k, qk);
-        set_lane3P(&dq, k, psf_kick_chief_direction(qk, zone.x, dif->h.aim_plane_z));
         set_lane_intP(&kicked, k, -1);
-        set_laneP(&dif->dx, k, delta.x);
-        set_laneP(&dif->dy, k, delta.y);
+        set_laneP(&dx, k, delta.x);
+        set_laneP(&dy, k, delta.y);
+        set_laneP(&aim_r, k, psf_kick_zone(laneP(u, k), b, &dif->h, dif->data).x);
     }
-    *o = q;
-    *d = dq;
+    dif->dx = dx;
+    dif->dy = dy;
+    if (anyP(kicked)) {
+        vec3P q = psf_kick_source_point_packet(*o, nr, rx, ry, dx, dy);
+        vec3P dq = psf_kick_chief_direction_packet(q, aim_r, dif->h.aim_plane_z);
+        *o = select3P(*o, q, kicked);
+        *d = select3P(*d, dq, kicked);
+    }
     *weight = kicked ? kicked_weight : *weight;
     *status = kicked ? (intP)(STATUS_OK) : *status;
     dif->kicked = kicked;

@@ -524,7 +524,7 @@ class KickTables:
 
 
 def source_point(p, n, radial, delta):
-    """q = p - delta_s e_s - delta_m e_m on the tangent plane at p (twin of psf_kick_source_point)."""
+    """q = p - delta_s e_s - delta_m e_m on the tangent plane at p (twin of psf_kick_source_point_packet)."""
     p, n, radial, delta = (np.asarray(a, np.float64) for a in (p, n, radial, delta))
     zero = np.zeros(radial.shape[:-1])
     e_s = np.stack([-radial[..., 1], radial[..., 0], zero], -1)
@@ -535,7 +535,7 @@ def source_point(p, n, radial, delta):
 
 
 def chief_direction(q, aim_r, aim_z):
-    """Unit direction from q toward the aim point (twin of psf_kick_chief_direction)."""
+    """Unit direction from q toward the aim point (twin of psf_kick_chief_direction and its packet form)."""
     q = np.asarray(q, np.float64)
     rho = np.hypot(q[..., 0], q[..., 1])
     safe = np.where(rho > 0, rho, 1.0)

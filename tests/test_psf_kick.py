@@ -123,7 +123,7 @@ def test_kernel_geometry_matches_twin(cl_context, program, navarro_tables, rng):
     radial = np.stack([np.cos(phi), np.sin(phi)], -1)
     p, nr = geo.point_from_param(u, radial)
     delta = rng.normal(scale=0.01, size=(n, 2))
-    out = _run(cl_context, program, "test_psf_kick_geometry", n,
+    out = _run(cl_context, program, "test_psf_kick_geometry", n // 8,
                [np.array([kt.header]), kt.data, u.astype(np.float32), np.int32(0), p.astype(np.float32),
                 nr.astype(np.float32), radial.astype(np.float32), delta.astype(np.float32)], (n, 8))
     aim, G = kt.zone_data(u.astype(np.float32).astype(np.float64))

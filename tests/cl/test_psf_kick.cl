@@ -16,22 +16,37 @@ __kernel void test_psf_kick_sample(__global const PsfKickHeader* header, __globa
     vstore4((float4)(delta.x, delta.y, ok ? 1.0f : 0.0f, 0.0f), i, out);
 }
 
-/* Zone data, source point and chief direction: out = (aim_r, G, q.xyz, dir.xyz). */
+/* Zone data, source point and chief direction, PACKET_WIDTH inputs per work-item (the packet forms
+   the render kernel runs): out = (aim_r, G, q.xyz, dir.xyz) per input. */
 __kernel void test_psf_kick_geometry(__global const PsfKickHeader* header, __global const float* data,
                                      __global const float* u, int band, __global const float* p,
                                      __global const float* n, __global const float* radial,
                                      __global const float* delta, __global float* out)
 {
-    int i = get_global_id(0);
+    int i0 = PACKET_WIDTH * get_global_id(0);
     PsfKickHeader h = *header;
-    float2 z = psf_kick_zone(u[i], band, &h, data);
-    float3 q = psf_kick_source_point(vload3(i, p), vload3(i, n), vload2(i, radial), vload2(i, delta));
-    float3 d = psf_kick_chief_direction(q, z.x, h.aim_plane_z);
-    __global float* o = out + 8 * i;
-    o[0] = z.x;
-    o[1] = z.y;
-    vstore3(q, 0, o + 2);
-    vstore3(d, 0, o + 5);
+    vec3P pp, nn;
+    floatP rx, ry, dx, dy, aim;
+    for (int k = 0; k < PACKET_WIDTH; ++k) {
+        int i = i0 + k;
+        set_lane3P(&pp, k, vload3(i, p));
+        set_lane3P(&nn, k, vload3(i, n));
+        set_laneP(&rx, k, radial[2 * i]);
+        set_laneP(&ry, k, radial[2 * i + 1]);
+        set_laneP(&dx, k, delta[2 * i]);
+        set_laneP(&dy, k, delta[2 * i + 1]);
+        set_laneP(&aim, k, psf_kick_zone(u[i], band, &h, data).x);
+    }
+    vec3P q = psf_kick_source_point_packet(pp, nn, rx, ry, dx, dy);
+    vec3P d = psf_kick_chief_direction_packet(q, aim, h.aim_plane_z);
+    for (int k = 0; k < PACKET_WIDTH; ++k) {
+        __global float* o = out + 8 * (i0 + k);
+        float2 z = psf_kick_zone(u[i0 + k], band, &h, data);
+        o[0] = z.x;
+        o[1] = z.y;
+        vstore3(lane3P(q, k), 0, o + 2);
+        vstore3(lane3P(d, k), 0, o + 5);
+    }
 }
 /* Density of the interpolated PSF at (u, V, band) at delta: out = density. */
 __kernel void test_psf_kick_density(__global const PsfKickHeader* header, __global const float* data,
