@@ -3,7 +3,7 @@
    point's zone, wavelength band and object vergence, float32 (host twin and the tables:
    retinacl/psf_kick.py, whose docstring gives the estimator and the data layout).
 
-   Use (one sample): delta ~ h (psf_kick_sample), q = p - delta on the tangent plane at p
+   Use (one sample): delta ~ h (psf_kick_sample_packet), q = p - delta on the tangent plane at p
    (psf_kick_source_point_packet), one ray from q toward the chief rays' aim point
    (psf_kick_chief_direction), traced out of the eye and shaded; weight n_v^2 G(p)
    (psf_kick_zone). The ray from q gathers the object point whose image spreads, by h, onto p.
@@ -47,71 +47,121 @@ inline bool psf_kick_interval(__global const float* x, int n, float v, int* k, f
     return ok;
 }
 
-/* Node k (probability 1 - t) or k + 1 (probability t), xi rescaled into [0, 1). */
-inline int psf_kick_choose(int k, float t, float* xi)
+/* data[i] of every lane (eight scalar loads, independent of one another). */
+inline floatP gatherP(__global const float* data, intP i)
 {
-    float keep = 1.0f - t;
-    float x = *xi;
-    bool hi = x >= keep;
-    x = hi ? (x - keep) / (t > 0.0f ? t : 1.0f) : x / (keep > 0.0f ? keep : 1.0f);
-    *xi = x < PSF_KICK_ONE_MINUS_EPS ? x : PSF_KICK_ONE_MINUS_EPS;
-    return hi ? k + 1 : k;
+    return (floatP)(data[i.s0], data[i.s1], data[i.s2], data[i.s3], data[i.s4], data[i.s5], data[i.s6], data[i.s7]);
 }
 
-/* First i with x < cdf[i] (cdf[n-1] = 1 > x) and the fraction of x within [cdf[i-1], cdf[i]).
-   Branch-free: the loop count depends on n only, so work-items stay in step (PoCL vectorises
-   across them). */
-inline int psf_kick_search(__global const float* cdf, int n, float x, float* frac)
+/* psf_kick_interval lane by lane (the same search and arithmetic); the lanes' ok mask. */
+inline intP psf_kick_interval_packet(__global const float* x, int n, floatP v, intP* k, floatP* t)
 {
-    int base = 0;
-    for (int len = n; len > 1;) {
+    intP ok = (v >= x[0]) & (v <= x[n - 1]);
+    if (n == 1) {
+        *k = (intP)(0);
+        *t = (floatP)(0.0f);
+        return v == v;
+    }
+    intP lo = (intP)(0);
+    for (int len = n - 1; len > 1;) {
         int step = len >> 1;
-        base += cdf[base + step - 1] <= x ? step : 0;
+        lo += (gatherP(x, lo + step) <= v) & (intP)(step);
         len -= step;
     }
-    int i = base + (cdf[base] <= x ? 1 : 0);
-    float below = i > 0 ? cdf[i - 1] : 0.0f;
-    float above = cdf[i];
-    float f = (x - below) / (above > below ? above - below : 1.0f);
-    *frac = f < 0.0f ? 0.0f : (f > 1.0f ? 1.0f : f);
+    *k = lo;
+    floatP x_lo = gatherP(x, lo);
+    floatP w = (v - x_lo) / (gatherP(x, lo + 1) - x_lo);
+    w = w < 0.0f ? (floatP)(0.0f) : (w > 1.0f ? (floatP)(1.0f) : w);
+    *t = ok ? w : (floatP)(0.0f);
+    return ok;
+}
+
+/* Node k (probability 1 - t) or k + 1 (probability t), xi rescaled into [0, 1); lane by lane. */
+inline intP psf_kick_choose_packet(intP k, floatP t, floatP* xi)
+{
+    floatP keep = 1.0f - t;
+    floatP x = *xi;
+    intP hi = x >= keep;
+    x = hi ? (x - keep) / (t > 0.0f ? t : (floatP)(1.0f)) : x / (keep > 0.0f ? keep : (floatP)(1.0f));
+    *xi = x < PSF_KICK_ONE_MINUS_EPS ? x : (floatP)(PSF_KICK_ONE_MINUS_EPS);
+    return k - hi;             /* hi is -1 where true */
+}
+
+/* First i with x < cdf[i] in each lane's CDF (data + base, n entries, cdf[n-1] = 1 > x) and the
+   fraction of x within [cdf[i-1], cdf[i]). Branch-free: the loop count depends on n only. A
+   step's eight loads are independent of one another: lane by lane they were one chain of
+   dependent loads each (the scalar sampler cost ~0.25 s of the default render's kernel). */
+inline intP psf_kick_search_packet(__global const float* data, intP base, int n, floatP x, floatP* frac)
+{
+    intP at = (intP)(0);
+    for (int len = n; len > 1;) {
+        int step = len >> 1;
+        at += (gatherP(data, base + at + step - 1) <= x) & (intP)(step);
+        len -= step;
+    }
+    intP i = at - (gatherP(data, base + at) <= x);           /* the mask is -1 where true */
+    intP before = i > 0 ? i - 1 : (intP)(0);                 /* no read before the table */
+    floatP below = i > 0 ? gatherP(data, base + before) : (floatP)(0.0f);
+    floatP above = gatherP(data, base + i);
+    floatP f = (x - below) / (above > below ? above - below : (floatP)(1.0f));
+    *frac = f < 0.0f ? (floatP)(0.0f) : (f > 1.0f ? (floatP)(1.0f) : f);
     return i;
 }
 
-/* Offset delta (mm; x along e_s, y along e_m) of a PSF sample for retinal position u, object
-   vergence V (D), band and uniforms xi in [0, 1)^2; false (delta = 0) where u or V is outside
-   the tables: the caller samples the pupil instead. */
-inline bool psf_kick_sample(float u, float vergence, int band, float2 xi, const PsfKickHeader* h,
-                            __global const float* data, float2* delta)
+/* Offsets (mm; dx along e_s, dy along e_m) of PSF samples for retinal positions u, object
+   vergences V (D), bands and uniforms (xi0, xi1) in [0, 1)^2, in the lanes `eligible`; returns
+   the lanes the tables cover (elsewhere delta = 0: the caller samples the pupil there). */
+inline intP psf_kick_sample_packet(floatP u, floatP vergence, intP band, floatP xi0, floatP xi1, intP eligible,
+                                   const PsfKickHeader* h, __global const float* data, floatP* dx, floatP* dy)
 {
-    int kz, kv;
-    float tz, tv;
-    bool ok = psf_kick_interval(data + h->off_zone_u, h->n_zones, u, &kz, &tz);
-    ok = psf_kick_interval(data + h->off_vergence, h->n_vergences, vergence, &kv, &tv) && ok;
-    *delta = (float2)(0.0f);
-    if (!ok)
-        return false;
-    float x = xi.x;
-    kz = psf_kick_choose(kz, tz, &x);
-    kv = psf_kick_choose(kv, tv, &x);
-    int table = (band * h->n_zones + kz) * h->n_vergences + kv;
+    intP kz, kv;
+    floatP tz, tv;
+    intP ok = psf_kick_interval_packet(data + h->off_zone_u, h->n_zones, u, &kz, &tz);
+    ok &= psf_kick_interval_packet(data + h->off_vergence, h->n_vergences, vergence, &kv, &tv) & eligible;
+    *dx = (floatP)(0.0f);
+    *dy = (floatP)(0.0f);
+    if (!anyP(ok))
+        return ok;
+    floatP x = xi0;
+    kz = psf_kick_choose_packet(kz, tz, &x);
+    kv = psf_kick_choose_packet(kv, tv, &x);
+    intP table = ok ? (band * h->n_zones + kz) * h->n_vergences + kv : (intP)(0);   /* in range in every lane */
     int n = h->size;
-    __global const float* cdf = data + h->off_cdf + table * h->stride;
-    float2 warp = vload2(table, data + h->off_warp);    /* x0 (mm), A */
-    float fy, fx;
-    int row = psf_kick_search(cdf, n, x, &fy);
-    int col = psf_kick_search(cdf + n + row * n, n, xi.y, &fx);
-    float2 s = warp.y * (2.0f * ((float2)((float)col + fx, (float)row + fy)) / (float)n - 1.0f);
-    /* x0 sinh(s) from one vector exp: (e^s - e^-s) / 2; its absolute error near s = 0 (~1e-7 x0,
+    intP cdf = h->off_cdf + table * h->stride;
+    floatP x0 = gatherP(data, h->off_warp + 2 * table);     /* the warp: x0 (mm), A */
+    floatP A = gatherP(data, h->off_warp + 2 * table + 1);
+    floatP fy, fx;
+    intP row = psf_kick_search_packet(data, cdf, n, x, &fy);
+    intP col = psf_kick_search_packet(data, cdf + n + row * n, n, xi1, &fx);
+    floatP sx = A * (2.0f * (convert_float8(col) + fx) / (float)n - 1.0f);
+    floatP sy = A * (2.0f * (convert_float8(row) + fy) / (float)n - 1.0f);
+    /* x0 sinh(s) from one exp: (e^s - e^-s) / 2; its absolute error near s = 0 (~1e-7 x0,
        below 1e-9 mm) is what the offset sees */
-    float2 e = exp(s);
-    *delta = (0.5f * warp.x) * (e - 1.0f / e);
-    return true;
+    floatP ex = exp(sx), ey = exp(sy);
+    *dx = ok ? (0.5f * x0) * (ex - 1.0f / ex) : (floatP)(0.0f);
+    *dy = ok ? (0.5f * x0) * (ey - 1.0f / ey) : (floatP)(0.0f);
+    return ok;
+}
+
+/* The zones' aim_r at retinal positions u (psf_kick_zone's first value) lane by lane. */
+inline floatP psf_kick_aim_packet(floatP u, intP band, const PsfKickHeader* h, __global const float* data)
+{
+    __global const float* zone_u = data + h->off_zone_u;
+    float lo = zone_u[0], hi = zone_u[h->n_zones - 1];
+    floatP v = u < lo ? (floatP)(lo) : (u > hi ? (floatP)(hi) : u);     /* clamp, as compares */
+    intP k;
+    floatP t;
+    psf_kick_interval_packet(zone_u, h->n_zones, v, &k, &t);
+    intP k1 = k + 1 < h->n_zones ? k + 1 : (intP)(h->n_zones - 1);
+    intP base = band * h->n_zones;
+    floatP a = gatherP(data, h->off_zone + 4 * (base + k)), b = gatherP(data, h->off_zone + 4 * (base + k1));
+    return (1.0f - t) * a + t * b;
 }
 
 /* Density (per mm^2 of the tangent plane) of one table's sampled offsets at delta: uniform in
    the sinh coordinates within a cell, so mass / the cell's area in mm; 0 outside the window.
    The masses are differences of neighbouring float32 CDF values (exact in float32: Sterbenz),
-   i.e. exactly what psf_kick_sample draws. */
+   i.e. exactly what psf_kick_sample_packet draws. */
 inline float psf_kick_table_density(int table, float2 delta, const PsfKickHeader* h, __global const float* data)
 {
     int n = h->size;
@@ -131,7 +181,7 @@ inline float psf_kick_table_density(int table, float2 delta, const PsfKickHeader
     return p_row * p_col / (width.x * width.y);
 }
 
-/* Density of the linearly interpolated PSF at (u, V, band) - the mixture psf_kick_sample draws
+/* Density of the linearly interpolated PSF at (u, V, band) - the mixture psf_kick_sample_packet draws
    from - at delta; V is clamped to the tabulated vergences (an object beyond them takes the end
    node's PSF); 0 where u is outside the zones. */
 inline float psf_kick_density(float u, float vergence, int band, float2 delta, const PsfKickHeader* h,

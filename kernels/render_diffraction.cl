@@ -127,26 +127,15 @@ inline intP diffraction_kick_packet(DiffractionPixel* dif, uint2 key, uint pixel
     floatP x0, x1, rx, ry;
     sequence_block_sample_2d_packet(&dif->seq, k0, &x0, &x1);
     floatP u = retina_param_of_point_packet(*o, retina, dif->h.param_kind, &rx, &ry);
-    /* lane by lane: the table lookups (data-dependent searches); then the geometry as a packet */
-    intP kicked = (intP)(0);
-    floatP dx = (floatP)(0.0f), dy = (floatP)(0.0f), aim_r = (floatP)(0.0f);
-    for (int k = 0; k < PACKET_WIDTH; ++k) {
-        float2 delta;
-        int b = lane_intP(band, k);
-        if (!lane_intP(eligible, k)
-            || !psf_kick_sample(laneP(u, k), dif->vergence, b, (float2)(laneP(x0, k), laneP(x1, k)), &dif->h,
-                                dif->data, &delta))
-            continue;
-        set_lane_intP(&kicked, k, -1);
-        set_laneP(&dx, k, delta.x);
-        set_laneP(&dy, k, delta.y);
-        set_laneP(&aim_r, k, psf_kick_zone(laneP(u, k), b, &dif->h, dif->data).x);
-    }
+    floatP dx, dy;
+    intP kicked = psf_kick_sample_packet(u, (floatP)(dif->vergence), band, x0, x1, eligible, &dif->h, dif->data,
+                                         &dx, &dy);
     dif->dx = dx;
     dif->dy = dy;
     if (anyP(kicked)) {
         vec3P q = psf_kick_source_point_packet(*o, nr, rx, ry, dx, dy);
-        vec3P dq = psf_kick_chief_direction_packet(q, aim_r, dif->h.aim_plane_z);
+        vec3P dq = psf_kick_chief_direction_packet(q, psf_kick_aim_packet(u, band, &dif->h, dif->data),
+                                                   dif->h.aim_plane_z);
         *o = select3P(*o, q, kicked);
         *d = select3P(*d, dq, kicked);
     }

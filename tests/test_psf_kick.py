@@ -57,13 +57,21 @@ def _run(cl_context, program, name, n, args, out_shape, out_dtype=np.float32):
     return out
 
 
-def kernel_sample(cl_context, program, tables, u, vergence, xi, band=0):
+def kernel_sample(cl_context, program, tables, u, vergence, xi, band=0, with_aim=False):
+    """The render kernel's packet sampler (8 samples a work-item; the inputs padded to a multiple)."""
     h, data = tables.device_arrays()
     n = len(u)
-    out = _run(cl_context, program, "test_psf_kick_sample", n,
-               [np.array([h]), data, np.asarray(u, np.float32), np.asarray(vergence, np.float32), np.int32(band),
-                np.asarray(xi, np.float32)], (n, 4))
-    return out[:, :2].astype(np.float64), out[:, 2] > 0
+    m = -(-n // 8) * 8
+
+    def pad(a, shape):
+        out = np.zeros((m,) + shape, np.float32)
+        out[:n] = a
+        return out
+
+    out = _run(cl_context, program, "test_psf_kick_sample", m // 8,
+               [np.array([h]), data, pad(u, ()), pad(vergence, ()), np.int32(band), pad(xi, (2,))], (m, 4))[:n]
+    delta, ok = out[:, :2].astype(np.float64), out[:, 2] > 0
+    return (delta, ok, out[:, 3].astype(np.float64)) if with_aim else (delta, ok)
 
 
 # ------------------------------------------------------------------ device vs twin
@@ -91,8 +99,10 @@ def test_kernel_sample_matches_twin(cl_context, program, navarro_tables, rng):
     xi[k + 100:k + 200] = psf_kick.ONE_MINUS_EPS
     u[k + 200:k + 210] = np.nan                     # never NaN out: not covered
     V[k + 210:k + 220] = [np.nan, np.inf] * 5
-    dev, dev_ok = kernel_sample(cl_context, program, kt, u, V, xi)
+    dev, dev_ok, dev_aim = kernel_sample(cl_context, program, kt, u, V, xi, with_aim=True)
     host, host_ok = kt.sample(u.astype(np.float64), V.astype(np.float64), 0, xi.astype(np.float64))
+    finite = np.isfinite(u)
+    assert np.allclose(dev_aim[finite], kt.zone_data(u[finite].astype(np.float64))[0], atol=1e-6)
     assert np.array_equal(dev_ok, host_ok)
     assert 0.5 < host_ok.mean() < 0.95
     assert np.all(np.isfinite(dev)) and np.all(dev[~dev_ok] == 0) and not dev_ok[k + 200:k + 220].any()

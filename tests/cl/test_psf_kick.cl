@@ -4,16 +4,25 @@
 #define RETINACL_TEST_PSF_KICK_CL
 #include "psf_kick.cl"
 
-/* One PSF sample per work-item: out = (delta.x, delta.y, covered, 0). */
+/* PSF samples, PACKET_WIDTH per work-item (the packet form the render kernel runs):
+   out = (delta.x, delta.y, covered, aim_r) per sample. */
 __kernel void test_psf_kick_sample(__global const PsfKickHeader* header, __global const float* data,
                                    __global const float* u, __global const float* vergence, int band,
                                    __global const float* xi, __global float* out)
 {
-    int i = get_global_id(0);
+    int i0 = PACKET_WIDTH * get_global_id(0);
     PsfKickHeader h = *header;
-    float2 delta;
-    bool ok = psf_kick_sample(u[i], vergence[i], band, vload2(i, xi), &h, data, &delta);
-    vstore4((float4)(delta.x, delta.y, ok ? 1.0f : 0.0f, 0.0f), i, out);
+    floatP uu, vv, x0, x1, dx, dy;
+    for (int k = 0; k < PACKET_WIDTH; ++k) {
+        set_laneP(&uu, k, u[i0 + k]);
+        set_laneP(&vv, k, vergence[i0 + k]);
+        set_laneP(&x0, k, xi[2 * (i0 + k)]);
+        set_laneP(&x1, k, xi[2 * (i0 + k) + 1]);
+    }
+    intP ok = psf_kick_sample_packet(uu, vv, (intP)(band), x0, x1, (intP)(-1), &h, data, &dx, &dy);
+    floatP aim = psf_kick_aim_packet(uu, (intP)(band), &h, data);
+    for (int k = 0; k < PACKET_WIDTH; ++k)
+        vstore4((float4)(laneP(dx, k), laneP(dy, k), lane_intP(ok, k) ? 1.0f : 0.0f, laneP(aim, k)), i0 + k, out);
 }
 
 /* Zone data, source point and chief direction, PACKET_WIDTH inputs per work-item (the packet forms
