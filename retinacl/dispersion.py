@@ -108,7 +108,16 @@ class Law:
         return f
 
     def expansion(self, coefficients, medium: str, n0: float, wavelength0_nm: float, where: str):
-        """(a, b): the medium's index n(lambda; x) = (a.B) P(x) + (b.B), anchored to n0 at lambda0."""
+        """(a, b): the medium's index n(lambda; x) = (a.B) P(x) + (b.B), anchored to n0 at lambda0.
+        Remembered per law and arguments (`where` only names them in errors, which are not
+        remembered): every EyeModel.surface_array asks for each medium's, ~30 times a warm render."""
+        key = (self.key, self.source, repr(coefficients), medium, repr(n0), repr(wavelength0_nm))
+        if key not in _EXPANSIONS:
+            _EXPANSIONS[key] = self._expansion(coefficients, medium, n0, wavelength0_nm, where)
+        a, b = _EXPANSIONS[key]
+        return a.copy(), b.copy()
+
+    def _expansion(self, coefficients, medium, n0, wavelength0_nm, where):
         self.check_range(wavelength0_nm, where + " (the model's design wavelength)")
         b0 = basis(wavelength0_nm)
         a = np.zeros(N_BASIS)
@@ -131,6 +140,9 @@ class Law:
         b = f.copy()
         b[0] -= f0
         return a, b
+
+
+_EXPANSIONS: dict = {}
 
 
 def _count(c, n, form, where):
