@@ -109,10 +109,12 @@ inline intP psf_kick_search_packet(__global const float* data, intP base, int n,
 }
 
 /* Offsets (mm; dx along e_s, dy along e_m) of PSF samples for retinal positions u, object
-   vergences V (D), bands and uniforms (xi0, xi1) in [0, 1)^2, in the lanes `eligible`; returns
-   the lanes the tables cover (elsewhere delta = 0: the caller samples the pupil there). */
+   vergences V (D), bands and uniforms (xi0, xi1) in [0, 1)^2, in the lanes `eligible`, and the
+   zones' aim radius at u (psf_kick_zone's first value, from the same zone interval); returns the
+   lanes the tables cover (elsewhere delta = 0 and aim_r = 0: the caller samples the pupil there). */
 inline intP psf_kick_sample_packet(floatP u, floatP vergence, intP band, floatP xi0, floatP xi1, intP eligible,
-                                   const PsfKickHeader* h, __global const float* data, floatP* dx, floatP* dy)
+                                   const PsfKickHeader* h, __global const float* data, floatP* dx, floatP* dy,
+                                   floatP* aim_r)
 {
     intP kz, kv;
     floatP tz, tv;
@@ -120,8 +122,14 @@ inline intP psf_kick_sample_packet(floatP u, floatP vergence, intP band, floatP 
     ok &= psf_kick_interval_packet(data + h->off_vergence, h->n_vergences, vergence, &kv, &tv) & eligible;
     *dx = (floatP)(0.0f);
     *dy = (floatP)(0.0f);
+    *aim_r = (floatP)(0.0f);
     if (!anyP(ok))
         return ok;
+    /* covered lanes lie within the zones, where psf_kick_zone's clamp leaves u as it is */
+    intP k1 = kz + 1 < h->n_zones ? kz + 1 : (intP)(h->n_zones - 1);
+    intP base = ok ? band * h->n_zones : (intP)(0);
+    floatP a = gatherP(data, h->off_zone + 4 * (base + kz)), b = gatherP(data, h->off_zone + 4 * (base + k1));
+    *aim_r = ok ? (1.0f - tz) * a + tz * b : (floatP)(0.0f);
     floatP x = xi0;
     kz = psf_kick_choose_packet(kz, tz, &x);
     kv = psf_kick_choose_packet(kv, tv, &x);
@@ -141,21 +149,6 @@ inline intP psf_kick_sample_packet(floatP u, floatP vergence, intP band, floatP 
     *dx = ok ? (0.5f * x0) * (ex - 1.0f / ex) : (floatP)(0.0f);
     *dy = ok ? (0.5f * x0) * (ey - 1.0f / ey) : (floatP)(0.0f);
     return ok;
-}
-
-/* The zones' aim_r at retinal positions u (psf_kick_zone's first value) lane by lane. */
-inline floatP psf_kick_aim_packet(floatP u, intP band, const PsfKickHeader* h, __global const float* data)
-{
-    __global const float* zone_u = data + h->off_zone_u;
-    float lo = zone_u[0], hi = zone_u[h->n_zones - 1];
-    floatP v = u < lo ? (floatP)(lo) : (u > hi ? (floatP)(hi) : u);     /* clamp, as compares */
-    intP k;
-    floatP t;
-    psf_kick_interval_packet(zone_u, h->n_zones, v, &k, &t);
-    intP k1 = k + 1 < h->n_zones ? k + 1 : (intP)(h->n_zones - 1);
-    intP base = band * h->n_zones;
-    floatP a = gatherP(data, h->off_zone + 4 * (base + k)), b = gatherP(data, h->off_zone + 4 * (base + k1));
-    return (1.0f - t) * a + t * b;
 }
 
 /* Density (per mm^2 of the tangent plane) of one table's sampled offsets at delta: uniform in

@@ -127,15 +127,14 @@ inline intP diffraction_kick_packet(DiffractionPixel* dif, uint2 key, uint pixel
     floatP x0, x1, rx, ry;
     sequence_block_sample_2d_packet(&dif->seq, k0, &x0, &x1);
     floatP u = retina_param_of_point_packet(*o, retina, dif->h.param_kind, &rx, &ry);
-    floatP dx, dy;
+    floatP dx, dy, aim_r;
     intP kicked = psf_kick_sample_packet(u, (floatP)(dif->vergence), band, x0, x1, eligible, &dif->h, dif->data,
-                                         &dx, &dy);
+                                         &dx, &dy, &aim_r);
     dif->dx = dx;
     dif->dy = dy;
     if (anyP(kicked)) {
         vec3P q = psf_kick_source_point_packet(*o, nr, rx, ry, dx, dy);
-        vec3P dq = psf_kick_chief_direction_packet(q, psf_kick_aim_packet(u, band, &dif->h, dif->data),
-                                                   dif->h.aim_plane_z);
+        vec3P dq = psf_kick_chief_direction_packet(q, aim_r, dif->h.aim_plane_z);
         *o = select3P(*o, q, kicked);
         *d = select3P(*d, dq, kicked);
     }

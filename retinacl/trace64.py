@@ -50,8 +50,7 @@ _FINGERPRINT: list[str] = []
 
 def device_eligible(surfaces) -> bool:
     """Whether the device trace handles these rows: no gradient-index media, no tilted or
-    decentred frames (the renderer's float32 kernels cover those; the wave optics need
-    rotational symmetry anyway)."""
+    decentred frames (those rows stay on the numpy twin, which traces them)."""
     return not (np.any(np.asarray(surfaces["grin_steps"]) > 0) or np.any(np.asarray(surfaces["frame"]) > 0))
 
 

@@ -101,8 +101,8 @@ def test_kernel_sample_matches_twin(cl_context, program, navarro_tables, rng):
     V[k + 210:k + 220] = [np.nan, np.inf] * 5
     dev, dev_ok, dev_aim = kernel_sample(cl_context, program, kt, u, V, xi, with_aim=True)
     host, host_ok = kt.sample(u.astype(np.float64), V.astype(np.float64), 0, xi.astype(np.float64))
-    finite = np.isfinite(u)
-    assert np.allclose(dev_aim[finite], kt.zone_data(u[finite].astype(np.float64))[0], atol=1e-6)
+    assert np.allclose(dev_aim[dev_ok], kt.zone_data(u[dev_ok].astype(np.float64))[0], atol=1e-6)
+    assert np.all(dev_aim[~dev_ok] == 0)
     assert np.array_equal(dev_ok, host_ok)
     assert 0.5 < host_ok.mean() < 0.95
     assert np.all(np.isfinite(dev)) and np.all(dev[~dev_ok] == 0) and not dev_ok[k + 200:k + 220].any()

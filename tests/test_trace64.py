@@ -46,6 +46,12 @@ def _has_asphere(rows):
     return bool(np.any(np.asarray(rows["asphere"])[rows["n_asphere"] > 0] != 0.0))
 
 
+def test_the_default_device_traces_in_float64():
+    """The project's device (PoCL's CPU device, pocl-binary-distribution) has float64: every test
+    here runs the device trace; a device without it would leave the wave optics on numpy."""
+    assert trace64._device() is not None
+
+
 def test_every_symmetric_model_is_eligible_and_the_test_model_has_asphere_terms():
     assert {"navarro", "lotmar", "arizona", "gullstrand_le_grand"} <= set(ELIGIBLE)
     assert _has_asphere(_rows(ASPHERIC)) and trace64.device_eligible(_rows(ASPHERIC))
@@ -164,9 +170,6 @@ def test_trace_falls_back_to_numpy(monkeypatch):
 def test_a_program_the_driver_refuses_leaves_the_wave_optics_on_numpy(monkeypatch):
     from retinacl import device
 
-    if trace64._device() is None:
-        pytest.skip("no float64 OpenCL device")
-
     def refuse(*args, **kwargs):
         raise device.KernelBuildError("OpenCL build failed (options -I...):\nno double here")
 
@@ -187,8 +190,6 @@ def test_the_diffraction_rule_row_is_the_same_with_either_engine(name, monkeypat
     errors) from the device trace and from the numpy twin: equal (bit for bit without asphere terms)."""
     from retinacl import diffraction, wavefront
 
-    if trace64._device() is None:
-        pytest.skip("no float64 OpenCL device")
     model = eye.load(name)
     rows = []
     for engine in ("device", "numpy"):
@@ -216,8 +217,6 @@ def test_concurrent_calls_from_threads_are_correct():
     enqueued; trace holds a lock across both)."""
     from concurrent.futures import ThreadPoolExecutor
 
-    if trace64._device() is None:
-        pytest.skip("no float64 OpenCL device")
     s = _rows("navarro")
     rng = np.random.default_rng(5)
     jobs = []

@@ -19,8 +19,8 @@ __kernel void test_psf_kick_sample(__global const PsfKickHeader* header, __globa
         set_laneP(&x0, k, xi[2 * (i0 + k)]);
         set_laneP(&x1, k, xi[2 * (i0 + k) + 1]);
     }
-    intP ok = psf_kick_sample_packet(uu, vv, (intP)(band), x0, x1, (intP)(-1), &h, data, &dx, &dy);
-    floatP aim = psf_kick_aim_packet(uu, (intP)(band), &h, data);
+    floatP aim;
+    intP ok = psf_kick_sample_packet(uu, vv, (intP)(band), x0, x1, (intP)(-1), &h, data, &dx, &dy, &aim);
     for (int k = 0; k < PACKET_WIDTH; ++k)
         vstore4((float4)(laneP(dx, k), laneP(dy, k), lane_intP(ok, k) ? 1.0f : 0.0f, laneP(aim, k)), i0 + k, out);
 }
