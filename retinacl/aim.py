@@ -3,7 +3,7 @@
 Because the cornea lies in front of the iris, a ray that is to cross the pupil at a
 chosen point must be found iteratively. Start from the paraxial entrance pupil (the
 stop's image), then Newton's method on the stop-plane crossing with a finite-difference
-Jacobian, vectorised over rays (float64 traces: retinacl.trace64, on the device from 8 rays).
+Jacobian, vectorised over rays (float64 traces: retinacl.trace64, on the device where it is open).
 """
 
 from __future__ import annotations
