@@ -106,41 +106,47 @@ def focus_vergence(model, wavelength_nm=None) -> float:
 
 
 def blur_ratio(model, field_deg: float, wavelength_nm=None, object_vergence_D: float | None = None,
-               geometric: bool = False, pupil_samples: int | None = None, max_cpd: float = DEFAULT_MAX_CPD) -> dict:
+               geometric: bool = False, pupil_samples: int | None = None, max_cpd: float = DEFAULT_MAX_CPD,
+               ee50: bool = True) -> dict:
     """EE50 of the wave PSF and of the diffraction limit at one field and object vergence (the
     focus vergence unless given), their ratio; with geometric, also the ray-traced PSF's EE50 and
-    its errors against the wave PSF (EE50, max MTF difference to CPD_MAX c/deg)."""
+    its errors against the wave PSF (EE50, max MTF difference to CPD_MAX c/deg). Without ee50
+    (geometric only) the row has the MTF error alone: what the criterion tests where the image
+    does not resolve DEFAULT_MAX_CPD (no encircled energies, no scipy.special: ~0.3 s of a first render)."""
     V = focus_vergence(model, wavelength_nm) if object_vergence_D is None else float(object_vergence_D)
-    return blur_ratios(model, field_deg, [V], wavelength_nm, geometric, pupil_samples, max_cpd)[0]
+    return blur_ratios(model, field_deg, [V], wavelength_nm, geometric, pupil_samples, max_cpd, ee50)[0]
 
 
 @single_threaded_blas()     # beside PoCL's threads (retinacl.blas_threads)
 def blur_ratios(model, field_deg: float, vergences_D, wavelength_nm=None, geometric: bool = False,
-                pupil_samples: int | None = None, max_cpd: float = DEFAULT_MAX_CPD) -> list[dict]:
+                pupil_samples: int | None = None, max_cpd: float = DEFAULT_MAX_CPD, ee50: bool = True) -> list[dict]:
     """``blur_ratio`` at several object vergences from one traced pupil grid (refocused)."""
-    import scipy.fft
-
     from . import mtf, psf_kick
 
+    if not (ee50 or geometric):
+        raise ValueError("blur_ratios without ee50 needs geometric: the row would be empty")
+    if not ee50 and max_cpd >= DEFAULT_MAX_CPD:
+        raise ValueError(f"the criterion tests the EE50 at max_cpd >= {DEFAULT_MAX_CPD:g} c/deg (got {max_cpd:g})")
     fw = field_wavefront(model, field_deg, wavelength_nm)      # shared with the PSF-kick tables of its zone
     grid = psf_kick._pupil_samples(fw, list(vergences_D), pupil_samples)
-    n_fft = scipy.fft.next_fast_len(2 * grid.samples)
-    limit = psf.compute(grid.without_aberration(), n_fft)
-    ee_limit = ee_radius(limit)
+    n_fft = psf.next_fast_len(2 * grid.samples)
+    ee_limit = ee_radius(psf.compute(grid.without_aberration(), n_fft)) if ee50 else None
     rows = []
     for V in vergences_D:
         wave = psf.compute(fw.refocus(grid, V), n_fft)
-        out = {"vergence_D": float(V), "ee50_wave_mm": ee_radius(wave), "ee50_diffraction_mm": ee_limit,
-               "strehl": wave.strehl, "pupil_samples": grid.samples}
-        out["ratio"] = out["ee50_diffraction_mm"] / out["ee50_wave_mm"]
+        out = {"vergence_D": float(V), "strehl": wave.strehl, "pupil_samples": grid.samples}
+        if ee50:
+            out.update(ee50_wave_mm=ee_radius(wave), ee50_diffraction_mm=ee_limit)
+            out["ratio"] = out["ee50_diffraction_mm"] / out["ee50_wave_mm"]
         if geometric:
             x, y, w = geometric_spot(model, field_deg, wavelength_nm, V, fw)
-            cx, cy = np.average(x, weights=w), np.average(y, weights=w)
-            r = np.hypot(x - cx, y - cy)
-            order = np.argsort(r)
-            cum = np.cumsum(w[order]) / w.sum()
-            out["ee50_geometric_mm"] = float(r[order][np.searchsorted(cum, 0.5)])
-            out["geometric_ee50_rel_error"] = out["ee50_geometric_mm"] / out["ee50_wave_mm"] - 1
+            if ee50:
+                cx, cy = np.average(x, weights=w), np.average(y, weights=w)
+                r = np.hypot(x - cx, y - cy)
+                order = np.argsort(r)
+                cum = np.cumsum(w[order]) / w.sum()
+                out["ee50_geometric_mm"] = float(r[order][np.searchsorted(cum, 0.5)])
+                out["geometric_ee50_rel_error"] = out["ee50_geometric_mm"] / out["ee50_wave_mm"] - 1
             # MTFs along the sagittal (x) and meridional (y) axes at N_FREQUENCIES frequencies from
             # 0 to max_cpd (continuous: an image's Nyquist frequency can lie below the FFT grid's
             # first step): the geometric one from the ray points, the wave one from the line spread
@@ -230,7 +236,8 @@ def cached_blur_ratio(model, field_deg: float, wavelength_nm=None, max_cpd: floa
             arrays = None
     if arrays is None:
         try:
-            row = blur_ratio(m, float(field_deg), None, vergence_D, geometric=True, max_cpd=max_cpd)
+            row = blur_ratio(m, float(field_deg), None, vergence_D, geometric=True, max_cpd=max_cpd,
+                             ee50=max_cpd >= DEFAULT_MAX_CPD)     # the criterion's EE50 test (module docstring)
         except KickTableError as exc:      # W too steep for the FFT PSF: deep in the geometric regime
             row = {"skip": f"the wavefront is too steep for an FFT PSF ({exc}); the geometric PSF is exact there"}
         except ValueError as exc:          # FieldError, or mtf.retinal_scale at the edge of the imaged field
@@ -251,7 +258,7 @@ def _source_fingerprint() -> str:
 
         from . import trace64
 
-        here = Path(__file__).parent     # the files, not the modules: importing mtf costs scipy.fft (~0.3 s)
+        here = Path(__file__).parent     # the files, not the modules (not imported until needed)
         h = hashlib.sha1()
         for name in ("psf", "mtf", "psf_kick", "wavefront"):
             h.update((here / f"{name}.py").read_bytes())
@@ -316,13 +323,16 @@ def rule_verdict(model, rows, wavelength_nm=None, max_cpd: float = DEFAULT_MAX_C
                        f"MTF falls by only {r['coarse_bound']:.3f} (below {COARSE_FRACTION:g} x the tolerance "
                        f"{MTF_TOLERANCE:g}): negligible")
     on = r["matters"]
-    ee_note = "" if max_cpd >= DEFAULT_MAX_CPD else "; the image does not resolve the core, EE50 not tested"
     reason = (f"at {f:g} deg ({lam:g} nm, object at {r['vergence_D']:.2f} D) the geometric PSF's MTF is off by "
-              f"{r['geometric_max_mtf_error']:.3f} (to {max_cpd:.3g} c/deg; tolerance {MTF_TOLERANCE:g}) and its EE50 by "
-              f"{100 * r['geometric_ee50_rel_error']:+.1f} % (tolerance {100 * EE50_TOLERANCE:g} %{ee_note}); "
-              f"diffraction EE50 {1e3 * r['ee50_diffraction_mm']:.2f} um is {100 * r['ratio']:.0f} % of the wave PSF's "
-              f"{1e3 * r['ee50_wave_mm']:.2f} um: {'on' if on else 'negligible'}")
-    return on, reason
+              f"{r['geometric_max_mtf_error']:.3f} (to {max_cpd:.3g} c/deg; tolerance {MTF_TOLERANCE:g})")
+    if "geometric_ee50_rel_error" in r:
+        ee_note = "" if max_cpd >= DEFAULT_MAX_CPD else "; the image does not resolve the core, EE50 not tested"
+        reason += (f" and its EE50 by {100 * r['geometric_ee50_rel_error']:+.1f} % (tolerance {100 * EE50_TOLERANCE:g} "
+                   f"%{ee_note}); diffraction EE50 {1e3 * r['ee50_diffraction_mm']:.2f} um is {100 * r['ratio']:.0f} % "
+                   f"of the wave PSF's {1e3 * r['ee50_wave_mm']:.2f} um")
+    else:
+        reason += "; the image does not resolve the PSF's core (EE50 not tested)"
+    return on, reason + f": {'on' if on else 'negligible'}"
 
 
 def vergence_band(model, field_deg: float, wavelength_nm=None, step_D: float = 0.25, max_D: float = 4.0,

@@ -21,7 +21,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
 from .aim import aim, field_direction
 from .eye_trace import trace_reference
@@ -51,7 +50,7 @@ class MTF:
 
 def otf(intensity: np.ndarray) -> np.ndarray:
     """OTF of an fftshifted PSF (index 0 = zero frequency, numpy FFT order), 1 at zero frequency."""
-    o = scipy.fft.fft2(scipy.fft.ifftshift(intensity))
+    o = np.fft.fft2(np.fft.ifftshift(intensity))
     return o / o[0, 0]
 
 

@@ -69,14 +69,13 @@ class PSF:
         Fourier transform r J1(2 pi r f) / f, so by Parseval EE(r) = sum over the OTF's
         frequencies f_k (spacing 1/window) of OTF_k exp(2 pi i f_k . c) r J1(2 pi r |f_k|)
         / (|f_k| window^2), the k = 0 term pi r^2 / window^2."""
-        import scipy.fft  # here, not at import: it costs every retinacl start ~0.2 s
-        from scipy.special import j1
+        from scipy.special import j1    # here, not at import: scipy.special costs ~0.25 s
 
         radii = np.atleast_1d(np.asarray(radii_mm, dtype=np.float64))
         centre = self.centroid_mm() if centre is None else np.asarray(centre, dtype=np.float64)
         N, L = self.size, self.window_mm
-        otf = scipy.fft.fft2(scipy.fft.ifftshift(self.intensity))
-        k = scipy.fft.fftfreq(N, d=1.0 / N)
+        otf = np.fft.fft2(np.fft.ifftshift(self.intensity))
+        k = np.fft.fftfreq(N, d=1.0 / N)
         KX, KY = np.meshgrid(k, k, indexing="xy")
         reach = self.pupil.samples + 2  # the OTF vanishes beyond the pupil's autocorrelation (its width)
         keep = (np.abs(KX) <= reach) & (np.abs(KY) <= reach)
@@ -96,21 +95,33 @@ class PSF:
         return out
 
 
+def next_fast_len(target: int) -> int:
+    """The least 11-smooth length >= target (2^a 3^b 5^c 7^d 11^e, the factors pocketfft
+    transforms directly): scipy.fft.next_fast_len(target) for complex transforms, without
+    importing scipy.fft (~0.25 s of a first render; numpy.fft is the same pocketfft)."""
+    target = int(target)
+    if target <= 1:
+        return 1
+    odd = {1}                       # the odd 11-smooth numbers below 2 target (a power of two is within it)
+    for f in (3, 5, 7, 11):
+        odd = {m * f ** k for m in odd for k in range(int(math.log(2 * target / m, f)) + 1)}
+    # for each, the least m 2^a >= target: 2^a >= ceil(target / m)
+    return min(m << (-(-target // m) - 1).bit_length() for m in odd)
+
+
 def compute(grid: PupilGrid, size: int | None = None) -> PSF:
     """The FFT PSF of a pupil grid (size: FFT length, default OVERSAMPLING x the pupil samples)."""
-    import scipy.fft  # here, not at import: it costs every retinacl start ~0.2 s
-
     n = grid.samples
-    size = scipy.fft.next_fast_len(OVERSAMPLING * n) if size is None else int(size)
+    size = next_fast_len(OVERSAMPLING * n) if size is None else int(size)
     if size < 2 * n:
         raise FieldError(f"PSF grid of {size} for {n} pupil samples aliases the intensity: use at least "
                          f"{2 * n} (--psf-size {2 * n}) or fewer pupil samples")
     lam_mm = grid.wavelength_nm * 1e-6
     P = grid.amplitude * np.exp(-2j * np.pi * grid.opd_mm / lam_mm)
-    field = np.abs(scipy.fft.ifft2(P, s=(size, size)) * size * size) ** 2   # e^{+i k n' s.x}
+    field = np.abs(np.fft.ifft2(P, s=(size, size)) * size * size) ** 2   # e^{+i k n' s.x}
     power = field.sum()
     perfect_peak = np.sum(grid.amplitude) ** 2
-    intensity = scipy.fft.fftshift(field / power)
+    intensity = np.fft.fftshift(field / power)
     return PSF(intensity=intensity, pixel_mm=lam_mm / (grid.n_image * size * grid.step),
                strehl=float(field.max() / perfect_peak), wavelength_nm=grid.wavelength_nm,
                n_image=grid.n_image, pupil=grid)

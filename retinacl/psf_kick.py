@@ -157,9 +157,8 @@ def cell_masses(p: psf.PSF, edges_mm: np.ndarray) -> np.ndarray:
     integrated over the cell, B_k = integral of exp(2 pi i k x / L) dx, mass = Re(B_y OTF B_x^T) / L^2.
     Exact for the discretised pupil (the intensity is a trigonometric polynomial of degree
     below the pupil samples)."""
-    import scipy.fft  # here, not at import: it costs every retinacl start ~0.2 s
     L = p.window_mm
-    otf = scipy.fft.fft2(scipy.fft.ifftshift(p.intensity))
+    otf = np.fft.fft2(np.fft.ifftshift(p.intensity))
     reach = p.pupil.samples + 1
     k = np.concatenate([np.arange(0, reach + 1), np.arange(-reach, 0)])
     sub = otf[np.ix_(k % p.size, k % p.size)]
@@ -276,12 +275,11 @@ def _pupil_samples(fw: FieldWavefront, vergences, pupil_samples):
 def build_zone(model, field_deg: float, wavelength_nm: float, vergences_D, size: int = DEFAULT_SIZE,
                pupil_samples: int | None = None) -> ZoneTables:
     """Tables of one zone and band at every vergence (see the module docstring)."""
-    import scipy.fft  # here, not at import: it costs every retinacl start ~0.2 s
     t0 = time.perf_counter()
     fw = field_wavefront(model, field_deg, wavelength_nm)      # shared with the diffraction rule of its zone
     vergences = np.asarray(vergences_D, dtype=np.float64)
     grid0 = _pupil_samples(fw, vergences, pupil_samples)
-    n_fft = scipy.fft.next_fast_len(2 * grid0.samples)
+    n_fft = psf.next_fast_len(2 * grid0.samples)
     A_ab = (np.ptp(np.meshgrid(grid0.alpha, grid0.beta)[0][grid0.inside]) / 2,
             np.ptp(np.meshgrid(grid0.alpha, grid0.beta)[1][grid0.inside]) / 2)
     airy = 3.8317059702075125 * fw.wavelength_nm * 1e-6 / (2 * np.pi * fw.n_image * math.sqrt(A_ab[0] * A_ab[1]))

@@ -72,3 +72,19 @@ def test_vergence_nodes_and_cost():
     assert len(nodes) == math.ceil(1.0 / dv) + 1
     c = diffraction.cost_estimate(n_zones=10, n_vergences=len(nodes), size=96)
     assert c["tables"] == 10 * len(nodes) and c["bytes"] == c["tables"] * (96 + 96 * 96) * 4
+
+
+def test_rule_row_without_ee50_is_the_mtf_test_of_the_full_row():
+    # Where the image does not resolve DEFAULT_MAX_CPD (the default render: 12.8 c/deg) the
+    # criterion is the MTF error alone: the row without encircled energies gives the same error
+    # and verdict as the full row, and refuses to drop the EE50 where the criterion tests it.
+    model = eye.load("navarro")
+    full = diffraction.blur_ratio(model, 10.0, geometric=True, max_cpd=12.8)
+    mtf_only = diffraction.blur_ratio(model, 10.0, geometric=True, max_cpd=12.8, ee50=False)
+    assert mtf_only["geometric_max_mtf_error"] == full["geometric_max_mtf_error"]
+    assert mtf_only["matters"] == full["matters"] is True      # 0.104 against the tolerance 0.05
+    assert "ee50_wave_mm" not in mtf_only and "ratio" not in mtf_only
+    on, why = diffraction.rule_verdict(model, [(10.0, mtf_only)], max_cpd=12.8)
+    assert on and "EE50 not tested" in why and why.endswith(": on")
+    with pytest.raises(ValueError, match="EE50"):
+        diffraction.blur_ratio(model, 10.0, geometric=True, ee50=False)

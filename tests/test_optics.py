@@ -172,3 +172,13 @@ def test_engines_agree_for_fields():
         assert b.chief_y_mm == pytest.approx(a.chief_y_mm, abs=1e-4)
         assert b.rms_spot_um == pytest.approx(a.rms_spot_um, rel=1e-3, abs=0.05)
         assert b.rms_spot_flat_um == pytest.approx(a.rms_spot_flat_um, rel=1e-3, abs=0.05)
+
+
+def test_next_fast_len_is_scipys_for_complex_transforms():
+    # psf.next_fast_len stands in for scipy.fft.next_fast_len (complex: 11-smooth) so that a
+    # render imports no scipy; the FFT lengths, and so the PSFs, stay what they were.
+    import scipy.fft
+
+    from retinacl.psf import next_fast_len
+
+    assert [next_fast_len(n) for n in range(1, 5001)] == [scipy.fft.next_fast_len(n) for n in range(1, 5001)]

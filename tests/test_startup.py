@@ -176,3 +176,25 @@ def test_region_is_cached_tells_whether_region_for_would_build(cl_context):
     assert not pupil_region.region_is_cached(geometry, "startup-test device")
     pupil_region.region_for(geometry, ctx, queue, "startup-test device")
     assert pupil_region.region_is_cached(geometry, "startup-test device")
+
+
+def test_a_cold_default_render_imports_no_scipy(tmp_path):
+    """scipy's import costs a first render ~0.3 s (scipy.fft and scipy.special): the default
+    image (12.8 c/deg, EE50 not tested) computes its rule and tables with numpy's FFT, so a
+    cold render at the default framing, with every cache empty, leaves scipy unimported. A
+    rule that tests EE50 still gets its exact encircled energies (scipy.special.j1)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    code = ("import sys, json; from retinacl import render; "
+            "im = render(spp=1, progress=False); "
+            "print(json.dumps([im.metadata['effects']['diffraction']['reason'], "
+            "sorted(m for m in sys.modules if m.split('.')[0] == 'scipy')]))")
+    env = dict(os.environ, RETINACL_CACHE_DIR=str(tmp_path))
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    reason, scipy_modules = json.loads(out.stdout.strip().splitlines()[-1])
+    assert "MTF is off by" in reason and reason.endswith(": on")    # the rule ran, from empty caches
+    assert scipy_modules == []
