@@ -228,6 +228,23 @@ class FieldWavefront:
         res = trace64.trace(self.real_surfaces, origins, directions)
         return res.position, res.status == Status.OK
 
+    def cosines_at_entrance(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """(direction cosines (N, 2), ok) of ``rays_at_entrance(p)`` from a trace without its
+        path (the pupil grid's finite differences): the last segment's line is the one through
+        the retina point along the final direction, so it meets the reference sphere at the same Q."""
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
+        origins = self.start + np.outer(-p[:, 0], self.e1) + np.outer(p[:, 1], self.e2)
+        directions = (np.broadcast_to(self.direction, origins.shape) if self.source_point is None
+                      else origins - self.source_point)
+        res = trace64.trace(self.surfaces, origins, directions)
+        d = res.direction
+        rel = res.position - self.image_point
+        b = np.sum(d * rel, axis=-1)
+        disc = b * b - (np.sum(rel * rel, axis=-1) - self.radius_mm ** 2)
+        Q = res.position + (-b - np.sqrt(np.maximum(disc, 0.0)))[:, None] * d
+        s = (self.image_point - Q) / self.radius_mm
+        return np.stack([s @ self.axis_x, s @ self.axis_y], axis=-1), (res.status == Status.OK) & (disc > 0)
+
     def start_irradiance(self, p) -> np.ndarray:
         """Relative irradiance of the incoming wave on the start plane at points p (N, 2): 1
         for the plane wave; cos(psi) / |p - S|^2 times the chief ray's |p - S|^2 for a point source."""
@@ -399,10 +416,12 @@ class FieldWavefront:
                     final = r0
                     break
             iris_before = r0.iris
-            rx = self.rays_at_entrance(p + [JACOBIAN_STEP, 0.0])
-            ry = self.rays_at_entrance(p + [0.0, JACOBIAN_STEP])
-            live &= r0.ok & rx.ok & ry.ok
-            J = np.stack([(rx.cosines - r0.cosines), (ry.cosines - r0.cosines)], axis=-1) / JACOBIAN_STEP
+            # the two neighbours in one trace, without the path: the Jacobian needs their
+            # direction cosines alone
+            c_xy, ok_xy = self.cosines_at_entrance(np.vstack([p + [JACOBIAN_STEP, 0.0], p + [0.0, JACOBIAN_STEP]]))
+            (cx, cy), (okx, oky) = np.split(c_xy, 2), np.split(ok_xy, 2)
+            live &= r0.ok & okx & oky
+            J = np.stack([(cx - r0.cosines), (cy - r0.cosines)], axis=-1) / JACOBIAN_STEP
             err = r0.cosines - target[idx]
             det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
             det = np.where(live & (np.abs(det) > 0), det, 1.0)
@@ -447,7 +466,12 @@ def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
            float(object_vergence_D))
     fw = _FIELD_MEMO.pop(key, None)
     if fw is None:
-        fw = FieldWavefront(copy.deepcopy(m), field_deg, None, object_vergence_D)
+        # one copy per configuration, shared by its fields (~5 ms a deepcopy, 14 a cold render)
+        own = _MODEL_COPIES.pop(key[:3], None)
+        _MODEL_COPIES[key[:3]] = own = copy.deepcopy(m) if own is None else own
+        while len(_MODEL_COPIES) > FIELD_MEMO_SIZE:
+            del _MODEL_COPIES[next(iter(_MODEL_COPIES))]
+        fw = FieldWavefront(own, field_deg, None, object_vergence_D)
     _FIELD_MEMO[key] = fw                 # most recently used last
     while len(_FIELD_MEMO) > 1 and (len(_FIELD_MEMO) > FIELD_MEMO_SIZE or _memo_bytes() > FIELD_MEMO_BYTES):
         del _FIELD_MEMO[next(iter(_FIELD_MEMO))]
@@ -463,6 +487,7 @@ def _memo_bytes() -> int:
 FIELD_MEMO_SIZE = 16                # wavefronts kept: a render's zones (7 for the default framing) and more
 FIELD_MEMO_BYTES = 64 * 2 ** 20     # their grids' memory (a 64-sample grid is 0.14 MB, a 512-sample one 8.7 MB)
 _FIELD_MEMO: dict = {}
+_MODEL_COPIES: dict = {}            # (source, surfaces, wavelength) -> the wavefronts' own copy of the model
 
 
 @dataclass
