@@ -213,25 +213,41 @@ def prebuild_program(entry_files, features: dict | None = None, ctx=None, extra_
     compilers release the GIL (pyopencl's clBuildProgram), so the host work before the program
     is needed (a render's PSF-kick tables and passing-pupil table) runs meanwhile: on a cold
     start the render program's compile (~0.7 s with PoCL) overlaps it instead of following it."""
-    from concurrent.futures import ThreadPoolExecutor
-
     args = _build_arguments(entry_files, features, ctx, extra_include)
     if args not in _PENDING:
-        if not _BUILDER:
-            _BUILDER.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="retinacl-build"))
-        _PENDING[args] = _BUILDER[0].submit(_build, *args)
+        _PENDING[args] = _builder().submit(_build, *args)
+
+
+def run_in_background(task):
+    """Run task() on the background build thread, after the builds started before it, and
+    return its Future: device work whose result the host claims later (the passing-pupil
+    table's build, retinacl.pupil_region.start_build), its kernels running while the host
+    computes. finish_background_builds waits for it too."""
+    future = _builder().submit(task)
+    _TASKS.append(future)
+    return future
+
+
+def _builder():
+    from concurrent.futures import ThreadPoolExecutor
+
+    if not _BUILDER:
+        _BUILDER.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="retinacl-build"))
+    return _BUILDER[0]
 
 
 def finish_background_builds() -> None:
-    """Wait for the background builds still running (a prebuilt program nobody asked for, such
-    as the passing-pupil table's when its table was cached): a process that ends without its
-    interpreter's shutdown (cli.run) must not cut a compiler off while it writes its cache."""
-    for pending in list(_PENDING.values()):
-        pending.exception()      # waits; an error belongs to whoever asks for that program
+    """Wait for the background builds and tasks still running (a prebuilt program nobody asked
+    for, such as the passing-pupil table's when its table was cached): a process that ends
+    without its interpreter's shutdown (cli.run) must not cut a compiler off while it writes its cache."""
+    for pending in list(_PENDING.values()) + _TASKS:
+        pending.exception()      # waits; an error belongs to whoever asks for that program or result
+    _TASKS[:] = [t for t in _TASKS if not t.done()]
 
 
 _PENDING: dict = {}          # (ctx, source, options, includes) -> Future of _build
 _BUILDER: list = []          # the one background build thread, made on first use
+_TASKS: list = []            # Futures of run_in_background
 
 
 _KERNELS: dict = {}

@@ -881,6 +881,32 @@ def region_is_cached(geometry: RetinaGeometry, device_name: str = "") -> bool:
     return key in _MEMORY or (cache_dir("pupil_region") / f"{key}.npz").exists()
 
 
+def start_build(geometry: RetinaGeometry, ctx, device_name: str = "") -> None:
+    """Build the table region_for will ask for in the background when it is neither in memory
+    nor on disk (device.run_in_background, on a queue of its own): its kernels (~0.1 s on 2
+    cores) run while the host computes the diffraction rule and the PSF-kick tables, whose
+    float64 traces are short launches on the default queue. region_for claims the result."""
+    from .device import run_in_background
+
+    key, azimuthal = _region_key(geometry, device_name)
+    if key in _BUILDS or region_is_cached(geometry, device_name):
+        return
+
+    def build():
+        import pyopencl as cl
+
+        queue = cl.CommandQueue(ctx)
+        if azimuthal:
+            return AzimuthalPupilRegion.from_build(geometry, *build_on_device_azimuthal(geometry, ctx, queue),
+                                                   "device", N_U_AZ, N_AZ)
+        return PupilRegion.from_build(geometry, *build_on_device(geometry, ctx, queue), "device")
+
+    _BUILDS[key] = run_in_background(build)
+
+
+_BUILDS: dict = {}       # key -> Future of start_build's table
+
+
 def region_for(geometry: RetinaGeometry, ctx, queue, device_name: str = ""):
     """The table of an eye configuration (PupilRegion for a rotationally symmetric eye,
     AzimuthalPupilRegion otherwise): from memory, from the disk cache
@@ -894,9 +920,12 @@ def region_for(geometry: RetinaGeometry, ctx, queue, device_name: str = ""):
     key, azimuthal = _region_key(geometry, device_name)
     if key not in _MEMORY:
         path = cache_dir("pupil_region") / f"{key}.npz"
-        a = cache.load_npz(path, ("frames", "residual", "cdf"))   # an unreadable entry: removed, a miss
+        pending = _BUILDS.pop(key, None)
+        a = None if pending is not None else cache.load_npz(path, ("frames", "residual", "cdf"))  # unreadable: a miss
         if a is None:
-            if azimuthal:
+            if pending is not None:
+                r = pending.result()      # start_build's (its errors raised here)
+            elif azimuthal:
                 r = AzimuthalPupilRegion.from_build(geometry, *build_on_device_azimuthal(geometry, ctx, queue),
                                                     "device", N_U_AZ, N_AZ)
             else:

@@ -464,15 +464,15 @@ def _prebuild_rule_programs(sc, model, cs, overrides, device, proj=None):
         trace64.prebuild()
 
 
-def _prebuild_table_program(geometry, device):
-    """Start compiling the passing-pupil table's build program when the table is not cached
-    (a new eye configuration): it overlaps the diffraction rule."""
-    from .device import get_context, prebuild_program
-    from .pupil_region import build_program_arguments, region_is_cached
+def _start_table_build(geometry, device):
+    """Start building the passing-pupil table in the background when it is not cached (a new
+    eye configuration): its program's compile and its kernels overlap the diffraction rule
+    (pupil_region.start_build)."""
+    from .device import get_context
+    from .pupil_region import start_build
 
     ctx, _, info = get_context(device)
-    if not region_is_cached(geometry, f"{info.name} [{info.platform}]"):
-        prebuild_program(*build_program_arguments(geometry.model.surface_array()), ctx=ctx)
+    start_build(geometry, ctx, f"{info.name} [{info.platform}]")
 
 
 def _prebuild_render_program(macros, geometry, device):
@@ -530,7 +530,7 @@ def _render(state, scene, eye, retina, center, center_point, fov_deg, fov_mm, re
                        default_view)
     geometry = proj.geometry
     _prebuild_rule_programs(sc, model, cs, overrides, device, proj)
-    _prebuild_table_program(geometry, device)
+    _start_table_build(geometry, device)
     from .render_film import RGB_LUMA, XYZ_LMS_LUMA
 
     fx = _effects(sc, proj, irradiance, overrides, cs)

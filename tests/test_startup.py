@@ -178,6 +178,28 @@ def test_region_is_cached_tells_whether_region_for_would_build(cl_context):
     assert pupil_region.region_is_cached(geometry, "startup-test device")
 
 
+def test_a_table_built_in_the_background_is_the_one_built_in_place(cl_context):
+    """pupil_region.start_build's table (its own queue, the build thread) is claimed by
+    region_for and equals the table region_for builds itself; a table in memory starts nothing."""
+    from retinacl import pupil_region
+    from retinacl.retina import RetinaGeometry
+
+    ctx, queue = cl_context[:2]
+    for model in (eye.load("navarro").configured(pupil_mm=3.37), eye.load("liou_brennan").configured(pupil_mm=3.37)):
+        geometry = RetinaGeometry.from_model(model)
+        in_place = pupil_region.region_for(geometry, ctx, queue, "in-place device")
+        pupil_region.start_build(geometry, ctx, "background device")
+        key, _ = pupil_region._region_key(geometry, "background device")
+        assert key in pupil_region._BUILDS
+        background = pupil_region.region_for(geometry, ctx, queue, "background device")
+        assert key not in pupil_region._BUILDS                      # claimed
+        assert type(background) is type(in_place)
+        for name in ("frames", "residual", "cdf"):
+            np.testing.assert_array_equal(getattr(background, name), getattr(in_place, name))
+        pupil_region.start_build(geometry, ctx, "background device")
+        assert key not in pupil_region._BUILDS                      # in memory: nothing to build
+
+
 def test_a_cold_default_render_imports_no_scipy(tmp_path):
     """scipy's import costs a first render ~0.3 s (scipy.fft and scipy.special): the default
     image (12.8 c/deg, EE50 not tested) computes its rule and tables with numpy's FFT, so a
