@@ -218,14 +218,20 @@ inline double3 load3(__global const double* a, size_t i)
    reverse (retina -> cornea) through rows n-2..0. With record_path, path[k] (n_steps + 1 of
    them, (k * n + ray) * 3) holds each ray's point after its k-th step, the start at k = 0; a
    ray that failed keeps the point where it failed. */
+/* One output buffer, so that the host reads it back in one command (each read costs PoCL
+   ~0.1 ms, as much as a small launch): positions (3 n), directions (3 n), statuses (n, as
+   doubles), then, with record_path, the path ((steps + 1) x 3 n). */
 __kernel void trace_eye_rays64(__global const double* origins, __global const double* directions,
                                __global const double* rows, int n_rows, int reverse, int n, int record_path,
-                               __global double* out_o, __global double* out_d, __global int* out_status,
-                               __global double* path)
+                               __global double* out)
 {
     size_t i = get_global_id(0);
     if (i >= (size_t)n)
         return;
+    __global double* out_o = out;
+    __global double* out_d = out + 3 * (size_t)n;
+    __global double* out_status = out + 6 * (size_t)n;
+    __global double* path = out + 7 * (size_t)n;
     double3 o = load3(origins, i);
     double3 d = unit64(load3(directions, i));
     int status = STATUS_OK;
@@ -258,5 +264,5 @@ __kernel void trace_eye_rays64(__global const double* origins, __global const do
     }
     store3(out_o, i, o);
     store3(out_d, i, d);
-    out_status[i] = status;
+    out_status[i] = (double)status;
 }

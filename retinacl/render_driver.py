@@ -460,8 +460,8 @@ def _prebuild_rule_programs(sc, model, cs, overrides, device, proj=None):
             and model.asymmetry() is None):
         return
     if (not depth_probe_seen(sc, model)) if proj is None else depth_probe_will_cast(proj, sc):
-        prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])
-        trace64.prebuild()
+        trace64.prebuild()      # first (one build thread): the film's chief-ray table traces with it at once
+        prebuild_program(*BVH_PROGRAM, ctx=get_context(device)[0])     # the depth probe casts a little later
 
 
 def _start_table_build(geometry, device):

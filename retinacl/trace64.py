@@ -140,22 +140,17 @@ def _trace_device(surfaces, o, d, reverse, record_path) -> TraceResult:
     b_o = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=o)
     b_d = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=d)
     b_rows = cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=pack_rows(surfaces))
-    out_o, out_d = np.empty_like(o), np.empty_like(d)
-    out_s = np.empty(n, np.int32)
-    path = np.empty((steps + 1, n, 3), np.float64) if record_path else np.empty(1, np.float64)
-    r_o = cl.Buffer(ctx, mf.WRITE_ONLY, out_o.nbytes)
-    r_d = cl.Buffer(ctx, mf.WRITE_ONLY, out_d.nbytes)
-    r_s = cl.Buffer(ctx, mf.WRITE_ONLY, out_s.nbytes)
-    r_p = cl.Buffer(ctx, mf.WRITE_ONLY, path.nbytes)
+    # one output buffer read back in one command (kernels/eye_trace64.cl): positions,
+    # directions, statuses, then the path
+    out = np.empty(7 * n + (3 * (steps + 1) * n if record_path else 0), np.float64)
+    r_out = cl.Buffer(ctx, mf.WRITE_ONLY, out.nbytes)
     global_size = -(-n // WORK_GROUP) * WORK_GROUP       # one work-group size: PoCL specialises a kernel per size
-    kernel(program, "trace_eye_rays64")(queue, (global_size,), (WORK_GROUP,), b_o, b_d, b_rows, np.int32(rows), np.int32(bool(reverse)),
-                                        np.int32(n), np.int32(bool(record_path)), r_o, r_d, r_s, r_p)
-    cl.enqueue_copy(queue, out_o, r_o)
-    cl.enqueue_copy(queue, out_d, r_d)
-    cl.enqueue_copy(queue, out_s, r_s)
-    if record_path:
-        cl.enqueue_copy(queue, path, r_p)
-    queue.finish()
+    kernel(program, "trace_eye_rays64")(queue, (global_size,), (WORK_GROUP,), b_o, b_d, b_rows, np.int32(rows),
+                                        np.int32(bool(reverse)), np.int32(n), np.int32(bool(record_path)), r_out)
+    cl.enqueue_copy(queue, out, r_out)      # blocking: after the kernel (an in-order queue)
+    out_o, out_d = out[:3 * n].reshape(n, 3), out[3 * n:6 * n].reshape(n, 3)
+    out_s = out[6 * n:7 * n].astype(np.int32)
     if not record_path:
         return TraceResult(out_o, out_d, out_s)
+    path = out[7 * n:].reshape(steps + 1, n, 3)
     return TraceResult(out_o, out_d, out_s, path, np.full((steps, n), np.nan))
