@@ -592,10 +592,10 @@ def kick_tables(model, fields_deg, wavelengths_nm=None, vergences_D=(0.0,), size
     items = [(b, f) for b in range(len(lams)) for f in fields]
     bar = None
     if progress:
-        from tqdm import tqdm
+        from .progress import bar as progress_bar
 
-        # shown after 0.3 s only: zones read from the cache (a warm render, ~5 ms each) show nothing
-        bar = tqdm(total=len(items), desc="PSF-kick tables", unit="zone", leave=False, delay=0.3)
+        # shown after 0.3 s only: zones read from the cache (a warm render, ~1 ms each) show nothing
+        bar = progress_bar(total=len(items), desc="PSF-kick tables", unit="zone", leave=False, delay=0.3)
     for b, lam in enumerate(lams):
         row = []
         for f in fields:

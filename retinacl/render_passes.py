@@ -121,9 +121,9 @@ class Launcher:
 def progress_bar(total, progress: bool, desc="render"):
     if not progress:
         return None
-    from tqdm import tqdm
+    from .progress import bar
 
-    return tqdm(total=total, unit="path", unit_scale=True, desc=desc, file=sys.stderr, disable=None)
+    return bar(total=total, unit="path", unit_scale=True, desc=desc, file=sys.stderr, disable=None)
 
 
 def run_passes(launcher: Launcher, film, spp: int, block: int, budget: Budget, bar=None, last=True) -> bool:

@@ -85,18 +85,21 @@ _SRGB8_TO_LINEAR = None   # srgb_to_linear of the 256 8-bit codes k / 255, made 
 def srgb8_to_linear(codes) -> np.ndarray:
     """srgb_to_linear(codes / 255.0) of 8-bit codes, through a table of the 256 values (the
     same float64 values, looked up: the power law on every texel of an eye chart cost ~20 ms;
-    ndarray.take, ~4x faster than indexing the table with the codes)."""
+    indexing the table, ~2x faster than ndarray.take with numpy 2.4)."""
     global _SRGB8_TO_LINEAR
     if _SRGB8_TO_LINEAR is None:
         _SRGB8_TO_LINEAR = srgb_to_linear(np.arange(256, dtype=np.float64) / 255.0)
-    return _SRGB8_TO_LINEAR.take(np.asarray(codes, dtype=np.uint8))
+    return _SRGB8_TO_LINEAR[np.asarray(codes, dtype=np.uint8)]
 
 
 def image_pixels(image) -> tuple[np.ndarray, bool]:
-    """(pixels, linear) of a PIL image, as texels_from_pixels reads them: 8-bit RGB codes (uint8
-    (H, W, 3), alpha dropped, grey replicated), the values in [0, 1] of a 16- or 32-bit integer
+    """(pixels, linear) of a PIL image, as texels_from_pixels reads them: 8-bit codes (uint8
+    (H, W, 3) RGB, alpha dropped, or (H, W) for an 8-bit grey image: a third of the bytes, and
+    texels_from_pixels converts one plane), the values in [0, 1] of a 16- or 32-bit integer
     image, or a float image's values (linear: float images are not sRGB-encoded)."""
     mode = image.mode
+    if mode == "L":
+        return np.asarray(image), False
     if mode in ("I;16", "I;16B", "I;16L", "I"):
         return np.asarray(image, dtype=np.float64) / (65535.0 if mode.startswith("I;16") else 4294967295.0), False
     if mode == "F":
@@ -105,9 +108,11 @@ def image_pixels(image) -> tuple[np.ndarray, bool]:
 
 
 def texels_from_pixels(pixels: np.ndarray, linear: bool, srgb: bool = True) -> np.ndarray:
-    """(H, W, 3) float64 linear texels from image_pixels' (pixels, linear)."""
+    """(H, W, 3) float64 linear texels from image_pixels' (pixels, linear); a grey (H, W) plane
+    is converted, then replicated into the three channels."""
     if pixels.dtype == np.uint8:
-        return srgb8_to_linear(pixels) if srgb else pixels / 255.0
+        t = srgb8_to_linear(pixels) if srgb else pixels / 255.0
+        return np.repeat(t[:, :, None], 3, axis=2) if t.ndim == 2 else t
     a = pixels if pixels.ndim == 3 else np.repeat(pixels[:, :, None], 3, axis=2)
     return srgb_to_linear(a) if srgb and not linear else a.copy()
 
@@ -153,7 +158,8 @@ def load_texture(path: str | Path, srgb: bool = True, wrap: str = "repeat") -> T
         pixels, linear, t = v
         return {"pixels": pixels, "linear": np.bool_(linear), "mean": t.mean()}
 
-    key = hashlib.sha256(f"{PIL.__version__} srgb={bool(srgb)} ".encode() + data).hexdigest()[:32]
+    # "grey": an 8-bit grey PNG's pixels are cached as its one plane (image_pixels)
+    key = hashlib.sha256(f"{PIL.__version__} srgb={bool(srgb)} grey ".encode() + data).hexdigest()[:32]
     (_, _, texture), _ = cache.load_or_build(cache_dir("texture") / f"{key}.npz", TEXTURE_CACHE_KEYS, build,
                                              to_arrays, from_arrays)
     return texture

@@ -340,6 +340,8 @@ def test_srgb8_table_is_the_formula_bit_for_bit():
     assert texels.dtype == np.float64 and np.array_equal(texels, srgb_to_linear(image / 255.0))
     grey = texels_from_image(Image.fromarray(image[..., 0], "L"))      # grey replicated
     assert np.array_equal(grey, srgb_to_linear(np.repeat(image[..., :1], 3, axis=2) / 255.0))
+    raw = texels_from_image(Image.fromarray(image[..., 0], "L"), srgb=False)   # the one-plane path, not sRGB
+    assert raw.shape == image.shape and np.array_equal(raw, np.repeat(image[..., :1], 3, axis=2) / 255.0)
 
 
 def test_a_png_texture_is_decoded_once_and_its_cache_misses_when_the_file_changes(tmp_path, monkeypatch, caplog):
