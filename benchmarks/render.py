@@ -16,9 +16,11 @@
 4. Start-up of the default `retinacl render`: cold A (retinacl's caches and PoCL's kernel
    cache empty: POCL_CACHE_DIR set to an empty folder), cold B (retinacl's caches empty,
    PoCL's warm) and, as its peer in the same run, cold B with the wave optics traced by the numpy
-   twin (RETINACL_HOST_TRACE=numpy, retinacl.trace64), warm; then a new eye configuration with every other cache warm (--pupil 3.5,
-   --accommodation 0.5: what changing them costs) and the warm render with diffraction off
-   (what the effect costs); the host overhead is the process's wall time less the kernel time.
+   twin (RETINACL_HOST_TRACE=numpy, retinacl.trace64), warm; then a new eye configuration with
+   every other cache warm (--pupil 3.5, 3.6, ..., --accommodation 0.5, 0.6, ...: what changing
+   them costs) and the warm render with diffraction off (what the effect costs); the host
+   overhead is the process's wall time less the kernel time. Each case is run several times,
+   interleaved round by round, and its median run reported with the spread.
    (Python's own bytecode cache is left as the environment has it: PYTHONDONTWRITEBYTECODE
    makes every start recompile retinacl's modules, ~0.1 s.)
 5. Pupil samples blocked (directions the sampler draws that do not leave the eye), by
@@ -153,26 +155,45 @@ def timed_cli(args, env=None):
             "setup_seconds": meta["setup_seconds"], "spp": meta["spp"], "resolution": meta["projection_width"]}
 
 
+def _summary(runs):
+    """The median run (by wall time) of a case, with every run's wall and host seconds: one
+    cold start on this machine moves by ~0.3 s, so a case is sampled several times."""
+    runs = sorted(runs, key=lambda r: r["wall_seconds"])
+    out = dict(runs[len(runs) // 2])
+    out["runs"] = len(runs)
+    out["wall_samples"] = [r["wall_seconds"] for r in runs]
+    out["host_samples"] = sorted(r["host_seconds"] for r in runs)
+    return out
+
+
 def startup(repeats):
-    rows = {}
+    """Each case `repeats` times (cold A twice), the cases interleaved round by round so that
+    the machine's slow spells fall on all of them; a new pupil and a new accommodation take
+    another value each round (each a configuration the cache has not seen)."""
+    runs = {k: [] for k in ("cold_A_all_caches_empty", "cold_B_retinacl_caches_empty_pocl_warm",
+                            "cold_B_host_trace_numpy", "warm", "new_pupil", "new_accommodation",
+                            "warm_diffraction_off")}
     with tempfile.TemporaryDirectory() as cache, tempfile.TemporaryDirectory() as pocl:
         base = dict(os.environ)
-        cold_a = dict(base, RETINACL_CACHE_DIR=cache + "/a", POCL_CACHE_DIR=pocl)
-        rows["cold_A_all_caches_empty"] = timed_cli([], cold_a)
-        rows["cold_B_retinacl_caches_empty_pocl_warm"] = timed_cli([], dict(base, RETINACL_CACHE_DIR=cache + "/b"))
-        # the same with the wave optics traced by the numpy twin (retinacl.trace64's peer)
-        rows["cold_B_host_trace_numpy"] = timed_cli([], dict(base, RETINACL_CACHE_DIR=cache + "/bn",
-                                                             RETINACL_HOST_TRACE="numpy"))
-        warm_env = dict(base, RETINACL_CACHE_DIR=cache + "/b")
-        warm = [timed_cli([], warm_env) for _ in range(repeats)]
-        rows["warm"] = min(warm, key=lambda r: r["wall_seconds"])
-        # a new eye configuration, every other cache warm (what changing the pupil or the
-        # accommodation costs), and the warm render without diffraction (what the effect costs)
-        rows["new_pupil_3.5mm"] = timed_cli(["--pupil", "3.5"], warm_env)
-        rows["new_accommodation_0.5D"] = timed_cli(["--accommodation", "0.5"], warm_env)
-        off = [timed_cli(["--effect", "diffraction=off"], warm_env) for _ in range(repeats)]
-        rows["warm_diffraction_off"] = min(off, key=lambda r: r["wall_seconds"])
-    return rows
+        warm_env = dict(base, RETINACL_CACHE_DIR=cache + "/warm")
+        timed_cli([], warm_env)                                    # fills the warm cache
+        timed_cli(["--effect", "diffraction=off"], warm_env)
+        for i in range(repeats):
+            if i < 2:
+                runs["cold_A_all_caches_empty"].append(
+                    timed_cli([], dict(base, RETINACL_CACHE_DIR=f"{cache}/a{i}", POCL_CACHE_DIR=f"{pocl}/{i}")))
+            runs["cold_B_retinacl_caches_empty_pocl_warm"].append(
+                timed_cli([], dict(base, RETINACL_CACHE_DIR=f"{cache}/b{i}")))
+            # the same with the wave optics traced by the numpy twin (retinacl.trace64's peer)
+            runs["cold_B_host_trace_numpy"].append(
+                timed_cli([], dict(base, RETINACL_CACHE_DIR=f"{cache}/n{i}", RETINACL_HOST_TRACE="numpy")))
+            runs["warm"] += [timed_cli([], warm_env) for _ in range(2)]
+            # a new eye configuration, every other cache warm (what changing the pupil or the
+            # accommodation costs), and the warm render without diffraction (what the effect costs)
+            runs["new_pupil"].append(timed_cli(["--pupil", f"{3.5 + 0.1 * i:.1f}"], warm_env))
+            runs["new_accommodation"].append(timed_cli(["--accommodation", f"{0.5 + 0.1 * i:.1f}"], warm_env))
+            runs["warm_diffraction_off"].append(timed_cli(["--effect", "diffraction=off"], warm_env))
+    return {k: _summary(v) for k, v in runs.items()}
 
 
 def blocked_by_field(fields):
@@ -222,7 +243,7 @@ def main():
                                                         wall_seconds=r["host_seconds"] + kernel,
                                                         kernel_seconds=kernel, extrapolated=True)
     uniform = uniform_noise([0, 20, 40, 60, 70, 80], [16, 64, 256, 1024])
-    start = startup(2 if args.quick else 3)
+    start = startup(2 if args.quick else 5)
     fields = (0, 20, 40, 60, 70, 80)
     blocked = blocked_by_field(fields)
     by = {(r["scene"], r["irradiance"]): r for r in rows}
@@ -274,11 +295,13 @@ def main():
     for f, row in uniform.items():
         lines.append(f"| {f} | {pct(UNIFORM_NOISE_16SPP_BEFORE[f])} | " + " | ".join(pct(v) for v in row.values())
                      + " |")
-    lines += ["", "Start-up of the default `retinacl render` (256^2, 64 spp, process start to EXR + PNG):", "",
-              "| case | wall s | kernel s | host s | CPU s |", "|---|---|---|---|---|"]
+    lines += ["", "Start-up of the default `retinacl render` (256^2, 64 spp, process start to EXR + PNG; each case's "
+              "median run of n, interleaved; new pupil: 3.5, 3.6, ... mm, new accommodation: 0.5, 0.6, ... D):", "",
+              "| case | n | wall s, median (min-max) | kernel s | host s, median (min) | CPU s |", "|---|---|---|---|---|---|"]
     for name, r in start.items():
-        lines.append(f"| {name} | {r['wall_seconds']:.2f} | {r['kernel_seconds']:.2f} | {r['host_seconds']:.2f} | "
-                     f"{r['cpu_seconds']:.2f} |")
+        w, h = r["wall_samples"], r["host_samples"]
+        lines.append(f"| {name} | {r['runs']} | {r['wall_seconds']:.2f} ({w[0]:.2f}-{w[-1]:.2f}) | "
+                     f"{r['kernel_seconds']:.2f} | {r['host_seconds']:.2f} ({h[0]:.2f}) | {r['cpu_seconds']:.2f} |")
     lines += ["", "Pupil samples blocked (drawn directions that do not leave the eye; Navarro, 3 mm pupil, 65536 "
               "samples, float64 trace):", "",
               "| field deg | " + " | ".join(blocked) + " |", "|---|" + "---|" * len(blocked),

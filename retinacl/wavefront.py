@@ -147,8 +147,7 @@ class FieldWavefront:
         self.e1 = np.array([1.0, 0.0, 0.0])                     # start-plane axes: x of eye space ...
         self.e2 = np.array([0.0, d[2], -d[1]])                  # ... and the meridional axis normal to d
 
-        origin, converged = aim(self.model, d, np.zeros((1, 2)))
-        chief = trace_reference(surfaces, origin, d[None], record_path=True)
+        origin, converged, chief = _chief_ray(self.model, surfaces, self.field_deg, d)
         if not (converged[0] and chief.status[0] == Status.OK):
             why = Status(int(chief.status[0])).name if converged[0] else "ray aiming did not converge"
             raise FieldError(f"{self.model.source}: field {self.field_deg:g} deg: the chief ray cannot reach the "
@@ -448,6 +447,28 @@ class FieldWavefront:
                          opd_mm=grid_w.reshape(shape), inside=grid_in.reshape(shape),
                          wavelength_nm=self.wavelength_nm, n_image=self.n_image, field_deg=self.field_deg,
                          entrance_mm=grid_p.reshape(shape + (2,)), object_vergence_D=self.object_vergence_D)
+
+
+def _chief_ray(model, surfaces, field_deg: float, d):
+    """(origin, converged, recorded trace) of the field's chief ray: aimed through the stop's
+    centre along the field direction, whatever the object vergence, so the wavefronts of one
+    field at several vergences (the rule's geometric spot beside its pupil grid) aim it once.
+    Remembered per model object (the shared wavefronts share one copy of it, field_wavefront)
+    and field, for the last CHIEF_MEMO_SIZE; the model is held, so its id is not reused."""
+    key = (id(model), float(field_deg))
+    hit = _CHIEF_MEMO.get(key)
+    if hit is not None and hit[0] is model and np.array_equal(hit[1], surfaces):
+        return hit[2]
+    origin, converged = aim(model, d, np.zeros((1, 2)))
+    value = (origin, converged, trace_reference(surfaces, origin, d[None], record_path=True))
+    _CHIEF_MEMO[key] = (model, surfaces.copy(), value)
+    while len(_CHIEF_MEMO) > CHIEF_MEMO_SIZE:
+        del _CHIEF_MEMO[next(iter(_CHIEF_MEMO))]
+    return value
+
+
+CHIEF_MEMO_SIZE = 64
+_CHIEF_MEMO: dict = {}
 
 
 def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
