@@ -18,8 +18,10 @@ itself. The format (OpenEXR file layout, "Technical Introduction to OpenEXR" and
 magic, version 2 (single-part scanline), the header attributes, the chunk offset table,
 then per chunk its first y, its byte size and its data (per scanline, the channels in
 name order, little-endian). ZIP: the chunk's bytes split into even and odd halves, each
-byte replaced by its difference to the previous one (+128, mod 256), then zlib; a chunk
-that does not shrink is stored raw. The tests read the files back with OpenEXR itself.
+byte replaced by its difference to the previous one (+128, mod 256), then a zlib stream
+(deflated by ISA-L, the isal package: 7x faster than zlib's fastest level on these chunks,
+35 -> 4.7 ms for the default 256^2 image, 3 % larger); a chunk that does not shrink is
+stored raw. The tests read the files back with OpenEXR itself.
 """
 
 from __future__ import annotations
@@ -29,7 +31,6 @@ import math
 import os
 import struct
 from collections import deque
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -39,7 +40,7 @@ PLAIN_KEYS = ("eye_model", "retina", "projection", "irradiance_mode", "irradianc
 RETINA_CHANNELS = ("retina_x_mm", "retina_y_mm", "retina_z_mm")
 FIELD_CHANNELS = ("field_h_deg", "field_v_deg", "eccentricity_deg")
 COMPRESSIONS = {"none": (0, 1), "zip": (3, 16)}   # EXR compression code, scanlines per chunk
-ZIP_LEVEL = 1                                     # zlib level: ~2.5x faster than 6, ~15 % larger
+ZIP_LEVEL = 2                                     # isal's 0-3 (3 +2 % smaller, 40 % slower; 0: +18 %)
 EXR_TYPES = {"half": 1, "float": 2}
 NUMPY_TYPES = {"half": "<f2", "float": "<f4"}
 
@@ -101,13 +102,15 @@ def _zip(raw: bytes) -> bytes:
     d[0] = t[0]
     np.subtract(t[1:], t[:-1], out=d[1:])      # uint8 wraps: (t[i] - t[i-1]) mod 256 ...
     d[1:] += np.uint8(128)                      # ... + 128
-    return zlib.compress(d.tobytes(), ZIP_LEVEL)
+    from isal import isal_zlib
+
+    return isal_zlib.compress(d.tobytes(), ZIP_LEVEL)
 
 
 def write_exr(path, width: int, height: int, channels: dict, metadata: dict, compression: str = "zip"):
     """Write a scanline EXR. `channels` maps each name to a function rows(y0, y1) ->
     (y1 - y0, width) values or an (height, width) array, or to a pair (that, "half") for a
-    16-bit channel (float32 otherwise). ZIP chunks are compressed by a pool of threads (zlib
+    16-bit channel (float32 otherwise). ZIP chunks are compressed by a pool of threads (isal
     releases the GIL), a few chunks ahead of the writes. Written to OUT.partial.exr and
     renamed, so a reader never sees a half-written file."""
     from concurrent.futures import ThreadPoolExecutor

@@ -3,7 +3,8 @@ written band by band, so an 8192 x 8192 preview needs a few MB beyond the image 
 than a full 8-bit copy and an encoder's buffers.
 
 PNG layout (ISO/IEC 15948, the W3C PNG specification): the signature, an IHDR chunk (8-bit
-RGB, no interlace), the IDAT chunks of one zlib stream of the scanlines, each a filter
+RGB, no interlace), the IDAT chunks of one zlib stream of the scanlines (deflated by ISA-L,
+the isal package, as the EXR's chunks: retinacl.exr), each a filter
 byte and its bytes (filter 1, "Sub": each byte minus the byte 3 to its left, mod 256), IEND;
 every chunk its length, type, data and CRC-32.
 """
@@ -102,11 +103,14 @@ def _chunk(kind: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
 
-def write_png(path, irradiance: np.ndarray, white=None, exposure: float = 0.0, level: int = 6):
-    """The sRGB preview of irradiance (H, W, 3) as an 8-bit RGB PNG, band by band."""
+def write_png(path, irradiance: np.ndarray, white=None, exposure: float = 0.0, level: int = 3):
+    """The sRGB preview of irradiance (H, W, 3) as an 8-bit RGB PNG, band by band (level:
+    isal's deflate level, 0-3)."""
+    from isal import isal_zlib
+
     h, w = irradiance.shape[:2]
     tm = ToneMap(irradiance, white, exposure)
-    z = zlib.compressobj(level)
+    z = isal_zlib.compressobj(level)
     rows = max(1, BAND_PIXELS // max(1, w))
     path = Path(path)
     with open(path, "wb") as f:

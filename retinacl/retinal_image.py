@@ -173,7 +173,7 @@ class RetinalImage:
         write_exr(path, w, h, channels, self.metadata, compression)
         if png:
             tmp = path.with_name(path.stem + ".partial.png")
-            write_png(tmp, self.irradiance, white, exposure, level=6 if h * w <= 1 << 22 else 1)
+            write_png(tmp, self.irradiance, white, exposure, level=3 if h * w <= 1 << 22 else 1)
             tmp.replace(path.with_suffix(".png"))
         return path
 
