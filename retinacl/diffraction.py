@@ -34,10 +34,12 @@ samples the pupil geometrically, within tolerance by construction. Vergence node
 (measured for 2, 3 and 5 mm pupils at 0 to 1 D from focus; 0.12 waves: <= 0.008). Zones: 2 deg
 apart, where the zone mixture errs by <= 0.01 (1 deg: <= 0.003; 5 deg: up to 0.05).
 
-Cost of the rule: one pupil grid, one FFT PSF and one geometric spot per field (~0.6-1.2 s on
-this loaded machine for 2-3 mm pupils, up to ~10 s at 4-5 mm and 20-40 deg where W needs more
-pupil samples); ``cached_blur_ratio`` keeps each (eye configuration, wavelength, field, max_cpd)
-result on disk (cache_dir("diffraction_rule"); a cached field reads in ~1 ms).
+Cost of the rule: one pupil grid, one FFT PSF and one geometric spot per field, their rays
+traced on the device (retinacl.trace64): ~0.07 s a field for the default 3 mm image (its 7
+zones: ~0.5 s, the pupil grids shared with the PSF-kick tables), more at 4-5 mm and 20-40 deg
+where W needs more pupil samples; the encircled energies (scipy.special.j1) only where the
+criterion tests EE50. ``cached_blur_ratio`` keeps each (eye configuration, wavelength, field,
+max_cpd) result on disk (cache_dir("diffraction_rule"); a cached field reads in ~1 ms).
 
 Cost (``cost_estimate``; measured on this shared 2-core machine, benchmarks/psf_kick.py section 6).
 Tables: per zone and band one traced pupil grid and the passing set's boundary (~0.4-0.6 s) plus ~0.05-0.09
@@ -275,7 +277,7 @@ def diffraction_matters(model, fields_deg, wavelength_nm=None, max_cpd: float = 
     """(on, reason): on where the geometric PSF's MTF differs from the wave PSF's by more than
     MTF_TOLERANCE up to max_cpd, or its EE50 by more than EE50_TOLERANCE (images resolving
     DEFAULT_MAX_CPD), at some of the rendered eccentricities `fields_deg`, at the eye's focus
-    vergence (module docstring). Each field costs ~0.6-1.2 s the first time (then it is read from
+    vergence (module docstring). Each field costs ~0.07-0.2 s the first time (then it is read from
     the cache): pass a few."""
     fields = np.atleast_1d(np.asarray(fields_deg, dtype=np.float64))
     rows = [(float(f), zone_rule(model, float(f), wavelength_nm, max_cpd)) for f in fields]

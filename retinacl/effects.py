@@ -260,7 +260,7 @@ def diffraction_rule(inputs, on):
     """retinacl.render_diffraction.rule: on where the geometric PSF's MTF (up to the image's
     Nyquist frequency, at most 60 c/deg) differs from the wave PSF's beyond tolerance at some zone
     of the image's eccentricities (2 deg apart); each zone's verdict cached in memory and on disk
-    per eye configuration (~0.4-1.2 s a zone the first time, ~1 ms after)."""
+    per eye configuration (~0.07-0.2 s a zone the first time, ~1 ms after)."""
     if inputs.projection is None:
         return False, "no image to judge (no film)"
     from .render_diffraction import rule

@@ -310,7 +310,7 @@ def rule(model, proj, scene, wavelength_nm=None) -> tuple[bool, str]:
     eccentricities, up to its Nyquist frequency; off for an asymmetric eye (the tables need
     rotational symmetry) and a scene without geometry (a uniform field). Each zone's verdict is
     cached in memory and on disk per eye configuration, field and frequency limit: the first render
-    of a configuration pays ~0.4-1.2 s per zone (2 deg apart) where the image resolves enough to
+    of a configuration pays ~0.07-0.2 s per zone (2 deg apart) where the image resolves enough to
     need the PSFs, later ones ~1 ms."""
     from . import diffraction as rule_module
 
