@@ -224,7 +224,8 @@ def run_in_background(task):
     table's build, retinacl.pupil_region.start_build), its kernels running while the host
     computes. finish_background_builds waits for it too."""
     future = _builder().submit(task)
-    _TASKS.append(future)
+    _TASKS.add(future)
+    future.add_done_callback(_TASKS.discard)     # a finished task is its claimer's, not held here
     return future
 
 
@@ -240,14 +241,13 @@ def finish_background_builds() -> None:
     """Wait for the background builds and tasks still running (a prebuilt program nobody asked
     for, such as the passing-pupil table's when its table was cached): a process that ends
     without its interpreter's shutdown (cli.run) must not cut a compiler off while it writes its cache."""
-    for pending in list(_PENDING.values()) + _TASKS:
+    for pending in list(_PENDING.values()) + list(_TASKS):
         pending.exception()      # waits; an error belongs to whoever asks for that program or result
-    _TASKS[:] = [t for t in _TASKS if not t.done()]
 
 
 _PENDING: dict = {}          # (ctx, source, options, includes) -> Future of _build
 _BUILDER: list = []          # the one background build thread, made on first use
-_TASKS: list = []            # Futures of run_in_background
+_TASKS: set = set()          # Futures of run_in_background still running
 
 
 _KERNELS: dict = {}

@@ -182,13 +182,32 @@ class FieldWavefront:
     def _refer(self, res, surfaces):
         """(W, Q, ok) of traced rays: OPL to the reference sphere (module docstring)."""
         opl = optical_path_lengths(res, surfaces)
-        B, d = res.path[-2], res.direction
+        t_q, Q, ok = self._sphere_crossing(res.path[-2], res)
+        opl_q = np.sum(opl[:-1], axis=0) + self.n_image * t_q
+        return self._opl_chief - opl_q, Q, ok
+
+    def _sphere_crossing(self, B, res):
+        """(t, Q, ok): where the last segment's line, through points B along the final
+        directions, meets the reference sphere (the root nearer the exit pupil: Q = B + t d)."""
+        d = res.direction
         rel = B - self.image_point
         b = np.sum(d * rel, axis=-1)
         disc = b * b - (np.sum(rel * rel, axis=-1) - self.radius_mm ** 2)
-        t_q = -b - np.sqrt(np.maximum(disc, 0.0))
-        opl_q = np.sum(opl[:-1], axis=0) + self.n_image * t_q
-        return self._opl_chief - opl_q, B + t_q[:, None] * d, (res.status == Status.OK) & (disc > 0)
+        t = -b - np.sqrt(np.maximum(disc, 0.0))
+        return t, B + t[:, None] * d, (res.status == Status.OK) & (disc > 0)
+
+    def _cosines(self, Q) -> np.ndarray:
+        """Direction cosines (alpha, beta) of P' - Q on the tangent-plane axes."""
+        s = (self.image_point - Q) / self.radius_mm
+        return np.stack([s @ self.axis_x, s @ self.axis_y], axis=-1)
+
+    def _start(self, p):
+        """(origins, directions) of the rays through start-plane points p (N, 2)."""
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
+        origins = self.start + np.outer(-p[:, 0], self.e1) + np.outer(p[:, 1], self.e2)
+        if self.source_point is None:
+            return origins, np.broadcast_to(self.direction, origins.shape)
+        return origins, origins - self.source_point
 
     def _trace(self, origins) -> Rays:
         origins = np.asarray(origins, dtype=np.float64)
@@ -204,10 +223,8 @@ class FieldWavefront:
         iris = np.stack([-at_stop[:, 0], at_stop[:, 1]], axis=-1) / self.stop_radius_mm
         rel = origins - self.start
         entrance = np.stack([-rel @ self.e1, rel @ self.e2], axis=-1)
-        s = (self.image_point - Q) / self.radius_mm
-        cosines = np.stack([s @ self.axis_x, s @ self.axis_y], axis=-1)
-        return Rays(iris=iris, entrance=entrance, cosines=cosines, opd_mm=W, sphere_point=Q, direction=res.direction,
-                    retina_point=res.position, status=res.status, ok=ok)
+        return Rays(iris=iris, entrance=entrance, cosines=self._cosines(Q), opd_mm=W, sphere_point=Q,
+                    direction=res.direction, retina_point=res.position, status=res.status, ok=ok)
 
     def rays_at_entrance(self, p) -> Rays:
         """Rays through points p (N, 2) of the start plane (mm from the chief ray, OSA orientation)."""
@@ -218,31 +235,16 @@ class FieldWavefront:
         """(retina points (N, 3), passes) of the rays through start-plane points p (N, 2): a
         trace through the real iris, without the path, OPL and reference sphere of
         ``rays_at_entrance`` (the geometric spot's rays; ~30 % of its cost)."""
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
-        origins = self.start + np.outer(-p[:, 0], self.e1) + np.outer(p[:, 1], self.e2)
-        if self.source_point is None:
-            directions = np.broadcast_to(self.direction, origins.shape)
-        else:
-            directions = origins - self.source_point
-        res = trace64.trace(self.real_surfaces, origins, directions)
+        res = trace64.trace(self.real_surfaces, *self._start(p))
         return res.position, res.status == Status.OK
 
     def cosines_at_entrance(self, p) -> tuple[np.ndarray, np.ndarray]:
         """(direction cosines (N, 2), ok) of ``rays_at_entrance(p)`` from a trace without its
         path (the pupil grid's finite differences): the last segment's line is the one through
         the retina point along the final direction, so it meets the reference sphere at the same Q."""
-        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
-        origins = self.start + np.outer(-p[:, 0], self.e1) + np.outer(p[:, 1], self.e2)
-        directions = (np.broadcast_to(self.direction, origins.shape) if self.source_point is None
-                      else origins - self.source_point)
-        res = trace64.trace(self.surfaces, origins, directions)
-        d = res.direction
-        rel = res.position - self.image_point
-        b = np.sum(d * rel, axis=-1)
-        disc = b * b - (np.sum(rel * rel, axis=-1) - self.radius_mm ** 2)
-        Q = res.position + (-b - np.sqrt(np.maximum(disc, 0.0)))[:, None] * d
-        s = (self.image_point - Q) / self.radius_mm
-        return np.stack([s @ self.axis_x, s @ self.axis_y], axis=-1), (res.status == Status.OK) & (disc > 0)
+        res = trace64.trace(self.surfaces, *self._start(p))
+        _, Q, ok = self._sphere_crossing(res.position, res)
+        return self._cosines(Q), ok
 
     def start_irradiance(self, p) -> np.ndarray:
         """Relative irradiance of the incoming wave on the start plane at points p (N, 2): 1
