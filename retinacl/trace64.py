@@ -8,8 +8,8 @@ numpy twin's order of operations, no FMA contraction) takes a few milliseconds p
 
 ``trace`` is a drop-in for ``trace_reference`` on what the wave optics trace: one wavelength,
 homogeneous media, centred untilted surfaces. It falls back to ``trace_reference`` for small
-calls (below MIN_DEVICE_RAYS the launch, ~0.35 ms, costs more than numpy; at 8 rays and up the device is
-faster: 0.39 against 0.68 ms through two surfaces, 0.63 against 2.7 ms for 512 rays through the eye), for gradient-index or tilted
+calls (below MIN_DEVICE_RAYS the launch, ~0.2 ms, costs more than numpy; at 8 rays and up the device is
+faster: 0.21 against 1.0 ms for 24 rays through the eye, 0.38 against 1.5 ms for 300), for gradient-index or tilted
 rows, on a device without float64, and when ``RETINACL_HOST_TRACE=numpy`` (A/B checks).
 tests/test_trace64.py compares the two on random and adversarial rays.
 """
