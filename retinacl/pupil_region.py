@@ -895,16 +895,20 @@ def start_build(geometry: RetinaGeometry, ctx, device_name: str = "") -> None:
     def build():
         import pyopencl as cl
 
-        queue = cl.CommandQueue(ctx)
-        if azimuthal:
-            return AzimuthalPupilRegion.from_build(geometry, *build_on_device_azimuthal(geometry, ctx, queue),
-                                                   "device", N_U_AZ, N_AZ)
-        return PupilRegion.from_build(geometry, *build_on_device(geometry, ctx, queue), "device")
+        return _build_table(geometry, ctx, cl.CommandQueue(ctx), azimuthal)
 
     _BUILDS[key] = run_in_background(build)
 
 
 _BUILDS: dict = {}       # key -> Future of start_build's table
+
+
+def _build_table(geometry: RetinaGeometry, ctx, queue, azimuthal: bool):
+    """The device-built table region_for gives (azimuthal or mirror-symmetric)."""
+    if azimuthal:
+        return AzimuthalPupilRegion.from_build(geometry, *build_on_device_azimuthal(geometry, ctx, queue),
+                                               "device", N_U_AZ, N_AZ)
+    return PupilRegion.from_build(geometry, *build_on_device(geometry, ctx, queue), "device")
 
 
 def region_for(geometry: RetinaGeometry, ctx, queue, device_name: str = ""):
@@ -923,13 +927,8 @@ def region_for(geometry: RetinaGeometry, ctx, queue, device_name: str = ""):
         pending = _BUILDS.pop(key, None)
         a = None if pending is not None else cache.load_npz(path, ("frames", "residual", "cdf"))  # unreadable: a miss
         if a is None:
-            if pending is not None:
-                r = pending.result()      # start_build's (its errors raised here)
-            elif azimuthal:
-                r = AzimuthalPupilRegion.from_build(geometry, *build_on_device_azimuthal(geometry, ctx, queue),
-                                                    "device", N_U_AZ, N_AZ)
-            else:
-                r = PupilRegion.from_build(geometry, *build_on_device(geometry, ctx, queue), "device")
+            # start_build's (its errors raised here), else built now
+            r = pending.result() if pending is not None else _build_table(geometry, ctx, queue, azimuthal)
             a = {"frames": r.frames, "residual": r.residual, "cdf": r.cdf}
             cache.save_npz(path, **a)
         cls = AzimuthalPupilRegion if azimuthal else PupilRegion
