@@ -400,21 +400,31 @@ def resolve_scene_path(name_or_path: str | Path) -> Path:
 
 
 def load_scene(name_or_path: str | Path) -> Scene:
-    """Load a packaged scene by name (``load_scene("textured_obj")``) or a TOML path."""
+    """Load a packaged scene by name (``load_scene("textured_obj")``) or a TOML path; a scene
+    loaded before, whose file, assets and loader are unchanged, is read back from its cache
+    entry (retinacl.scene_cache)."""
+    from . import scene_cache
+
     path = resolve_scene_path(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"{path}: not valid TOML: {exc}") from exc
-    return from_dict(data, base_dir=path.parent, source=str(path), default_name=path.stem)
+    text = path.read_bytes()
+
+    def build(assets: list) -> Scene:
+        try:
+            data = tomllib.loads(text.decode())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise SceneError(f"{path}: not valid TOML: {exc}") from exc
+        return from_dict(data, base_dir=path.parent, source=str(path), default_name=path.stem, assets=assets)
+
+    return scene_cache.load(path, text, build)
 
 
 class _Ctx:
     """Where we are in the file, for error messages."""
 
-    def __init__(self, source: str, base_dir: Path):
+    def __init__(self, source: str, base_dir: Path, assets: list | None = None):
         self.source = source
         self.base_dir = base_dir
+        self.assets = [] if assets is None else assets   # every asset file opened (retinacl.scene_cache)
 
     def error(self, where: str, key: str, value, why: str) -> SceneError:
         return SceneError(f"{self.source}: {where}: key {key!r} = {value!r}: {why}")
@@ -502,6 +512,7 @@ class _Ctx:
             p = self.base_dir / p
         if not p.is_file():
             raise self.error(where, key, value, f"asset file not found (looked for {p})")
+        self.assets.append(p)
         return p
 
 
@@ -895,12 +906,13 @@ def _eye(ctx: _Ctx, e: dict) -> EyePose:
 
 
 def from_dict(data: dict, base_dir: str | Path | None = None, source: str = "<dict>",
-              default_name: str = "scene") -> Scene:
+              default_name: str = "scene", assets: list | None = None) -> Scene:
     """Build a :class:`Scene` from a dict with the TOML schema (asset paths relative to
-    ``base_dir``, default the working directory)."""
+    ``base_dir``, default the working directory); the Path of every asset file it opens is
+    appended to `assets` when given."""
     import copy
 
-    ctx = _Ctx(source, Path(base_dir) if base_dir is not None else Path.cwd())
+    ctx = _Ctx(source, Path(base_dir) if base_dir is not None else Path.cwd(), assets)
     ctx.unknown(data, TOP_KEYS, "top level")
     s = data.get("scene", {})
     ctx.unknown(s, SCENE_KEYS, "[scene]")
