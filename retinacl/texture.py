@@ -51,7 +51,8 @@ def linear_to_srgb(c) -> np.ndarray:
 
 @dataclass
 class Texture:
-    """A decoded image: linear RGB texels, shape (H, W, 3), float64, row 0 on top."""
+    """A decoded image: linear RGB texels, shape (H, W, 3), float64, row 0 on top (a grey
+    image's: a read-only view of its plane, grey_texels)."""
 
     texels: np.ndarray
     wrap: str = "repeat"
@@ -70,8 +71,22 @@ class Texture:
         """The texels' mean linear RGB, computed once (the effect rules and the scene's
         emission ask for it per material and face group: 56 times for the eye chart)."""
         if self._mean is None:
-            self._mean = self.texels.reshape(-1, 3).mean(axis=0)
+            plane = grey_plane(self.texels)
+            self._mean = self.texels.reshape(-1, 3).mean(axis=0) if plane is None else np.full(3, plane.mean())
         return self._mean.copy()
+
+    def __getstate__(self):
+        """Pickled (retinacl.scene_cache) with a grey texture's plane only, a third of the bytes."""
+        state = dict(self.__dict__)
+        plane = grey_plane(self.texels)
+        if plane is not None:
+            state["texels"] = ("grey", np.ascontiguousarray(plane))
+        return state
+
+    def __setstate__(self, state):
+        if isinstance(state["texels"], tuple):
+            state = {**state, "texels": grey_texels(state["texels"][1])}
+        self.__dict__.update(state)
 
     def lookup(self, uv) -> np.ndarray:
         """Bilinear lookup at (N, 2) texture coordinates -> (N, 3) linear RGB."""
@@ -107,14 +122,25 @@ def image_pixels(image) -> tuple[np.ndarray, bool]:
     return np.asarray(image.convert("RGB")), False
 
 
+def grey_texels(plane: np.ndarray) -> np.ndarray:
+    """(H, W, 3) texels of a grey (H, W) plane: a read-only view that shows the plane in all three
+    channels (its channel stride is 0), a third of the memory of a copy, made without copying."""
+    return np.broadcast_to(plane[:, :, None], plane.shape + (3,))
+
+
+def grey_plane(texels: np.ndarray) -> np.ndarray | None:
+    """The (H, W) plane behind grey_texels' view, None for texels with channels of their own."""
+    return texels[:, :, 0] if texels.ndim == 3 and texels.strides[2] == 0 else None
+
+
 def texels_from_pixels(pixels: np.ndarray, linear: bool, srgb: bool = True) -> np.ndarray:
     """(H, W, 3) float64 linear texels from image_pixels' (pixels, linear); a grey (H, W) plane
-    is converted, then replicated into the three channels."""
+    is converted, then shown in the three channels (grey_texels)."""
     if pixels.dtype == np.uint8:
         t = srgb8_to_linear(pixels) if srgb else pixels / 255.0
-        return np.repeat(t[:, :, None], 3, axis=2) if t.ndim == 2 else t
-    a = pixels if pixels.ndim == 3 else np.repeat(pixels[:, :, None], 3, axis=2)
-    return srgb_to_linear(a) if srgb and not linear else a.copy()
+        return grey_texels(t) if t.ndim == 2 else t
+    t = srgb_to_linear(pixels) if srgb and not linear else np.array(pixels, dtype=np.float64)
+    return grey_texels(t) if t.ndim == 2 else t
 
 
 def texels_from_image(image, srgb: bool = True) -> np.ndarray:
@@ -233,7 +259,7 @@ class TextureAtlas:
         # each texture rounded to float32 straight into its rows (no float64 copy of them all)
         texels = np.zeros((max(offset, 1), 3), np.float32)
         for (off, w, h, _), t in zip(info, textures):
-            texels[off:off + w * h] = t.texels.reshape(-1, 3)
+            texels[off:off + w * h].reshape(h, w, 3)[...] = t.texels    # a grey view is not copied first
         return cls(texels, info)
 
     def lookup(self, tex_id: int, uv) -> np.ndarray:
