@@ -41,7 +41,7 @@ normal turned to the side the ray leaves to; then t_min = 0 is safe. ``t_min`` i
 accepted for callers that prefer a distance (it must exceed the error of p, about
 1e-6 of the scene's extent in float32).
 
-Cache: builds of meshes with at least CACHE_MIN_TRIANGLES triangles are stored in
+Cache: builds of meshes with at least CACHE_MIN_TRIANGLES (32) triangles are stored in
 ``$RETINACL_CACHE_DIR/bvh/<sha256>.npz`` (default ~/.cache/retinacl), keyed by the
 float32 vertices, the int32 faces and the builder's parameters and version (both trees).
 An unreadable entry (empty, truncated, garbage, wrong arrays) is removed with a one-line
@@ -71,11 +71,14 @@ BVH_MEDIAN_DEPTH = 48
 BVH_STACK_SIZE = 64
 PACKET_WIDTH = 8        # rays per packet (kernels/packet.cl)
 BUILDER_VERSION = 2  # 2: the 8-wide tree is cached too
-CACHE_MIN_TRIANGLES = 50_000
-# build_bvh(cache=None) keeps the last few trees below CACHE_MIN_TRIANGLES in memory, keyed by
+# Reading a cached tree takes ~0.8 ms; building one ~3 ms at 32 triangles, ~4 ms at the eye
+# chart's 112 and ~1.5 ms below 10 (this 2-core machine).
+CACHE_MIN_TRIANGLES = 32
+# build_bvh(cache=None) keeps the last few trees below RECENT_MAX_TRIANGLES in memory, keyed by
 # content (as on disk): a render asks for its scene's tree up to three times (the diffraction
 # rule's chief rays, its plan, the device scene). A bigger tree is read from its disk cache each
 # time (which heals a damaged entry); explicit cache=True/False always loads or builds.
+RECENT_MAX_TRIANGLES = 50_000
 RECENT_BVHS = 2
 _RECENT: OrderedDict = OrderedDict()
 
@@ -502,7 +505,7 @@ def build_bvh(vertices, faces, cache: bool | None = None) -> Bvh:
     f = np.ascontiguousarray(f, dtype=np.int32)
     m = len(f)
     use_cache = (m >= CACHE_MIN_TRIANGLES) if cache is None else bool(cache)
-    recent = cache is None and not use_cache     # a small mesh: kept in memory (a big one is on disk)
+    recent = cache is None and m < RECENT_MAX_TRIANGLES   # a small mesh: kept in memory too
     key = _content_key(v, f) if recent else None
     if key in _RECENT:   # the same mesh again in this process (a render asks up to 3 times)
         _RECENT.move_to_end(key)
