@@ -288,8 +288,20 @@ def _zone_rows(model, proj, vergences, wavelength_nm):
     v0 = rule.focus_vergence(model, wavelength_nm)
     lo, hi = vergences
     V = None if lo - 1e-3 <= v0 <= hi + 1e-3 else round(min(max(v0, lo), hi), 2)   # to 0.01 D: shared cache rows
-    rows = [(float(f), rule.zone_rule(model, float(f), wavelength_nm, max_cpd, V)) for f in fields]
+    # A render asks twice (the effect's rule, then the plan): the second time the rows come from
+    # here, for one surface_array (the configuration) instead of one per zone's cache key (~4 ms).
+    lam = float(model.wavelength_nm if wavelength_nm is None else wavelength_nm)   # the rule passes None, the plan its band
+    key = (model.surface_array(float64=True).tobytes(), model.source, lam, tuple(fields), max_cpd, V,
+           rule.MTF_TOLERANCE, rule.EE50_TOLERANCE, rule.COARSE_FRACTION)
+    if _LAST_ROWS and _LAST_ROWS[0] == key:
+        rows = [(f, dict(r)) for f, r in _LAST_ROWS[1]]
+    else:
+        rows = [(float(f), rule.zone_rule(model, float(f), wavelength_nm, max_cpd, V)) for f in fields]
+        _LAST_ROWS[:] = [key, [(f, dict(r)) for f, r in rows]]
     return fields, rows, (f_min, f_max), max_cpd
+
+
+_LAST_ROWS: list = []      # [key, rows] of the last _zone_rows
 
 
 def _not_applicable(model, scene):
