@@ -54,6 +54,7 @@ def check_max_bounces(max_bounces) -> int:
 
 @dataclass
 class InterreflectionDecision:
+    """The interreflection effect's verdict for a scene: on or off, and why."""
     on: bool
     reason: str
 

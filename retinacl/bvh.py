@@ -97,6 +97,7 @@ register_struct("BvhHit", BVH_HIT_DTYPE)
 
 @dataclass
 class Bvh:
+    """A flattened binned-SAH BVH: the binary tree for packets, its 8-wide form for single rays, build statistics."""
     nodes: np.ndarray       # BVH_NODE_DTYPE, depth-first
     triangles: np.ndarray   # BVH_TRIANGLE_DTYPE, in leaf order (at least one entry)
     n_triangles: int
@@ -132,6 +133,7 @@ class Bvh:
 
 @dataclass
 class Hits:
+    """The closest hits of a batch of rays (the float64 reference traversal)."""
     t: np.ndarray            # (n,) float64, inf on a miss
     triangle: np.ndarray     # (n,) int64, index into the input faces, -1 on a miss
     barycentric: np.ndarray  # (n, 2) weights of the face's 2nd and 3rd vertices

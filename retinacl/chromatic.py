@@ -100,6 +100,7 @@ def refraction_traced_D(model, wavelength_nm: float, height_mm: float = RAY_HEIG
 
 @dataclass
 class TcaResult:
+    """Transverse chromatic aberration at one field: the two wavelengths' chief-ray images and their separation."""
     field_deg: float
     chief_mm: dict            # wavelength (str, nm) -> [x, y, z] of the chief ray on the retina
     shift_um: float           # distance between the two chief-ray images

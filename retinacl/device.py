@@ -36,6 +36,7 @@ class KernelBuildError(RuntimeError):
 
 @dataclass(frozen=True)
 class DeviceInfo:
+    """An OpenCL device as `retinacl devices` lists it."""
     index: str
     platform: str
     name: str

@@ -61,6 +61,7 @@ def basis(wavelength_nm) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Law:
+    """A dispersion law (eye_models/dispersion): its form, its media's coefficients, its range and its source."""
     key: str
     name: str
     kind: str

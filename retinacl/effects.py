@@ -74,6 +74,7 @@ class RenderInputs:
 
 @dataclass(frozen=True)
 class Effect:
+    """A simulated effect: its kernel macros, the rule that says when a scene calls for it, its dependencies."""
     name: str
     macros: tuple
     rule: Callable
@@ -85,6 +86,7 @@ class Effect:
 
 @dataclass(frozen=True)
 class EffectState:
+    """One effect in one render: on or off, forced or by its rule, why, and the macros it adds."""
     name: str
     on: bool
     forced: bool
@@ -365,6 +367,7 @@ def check_overrides(overrides) -> dict:
 # ------------------------------------------------------------------ deciding
 @dataclass
 class EffectSet:
+    """Every effect's state for one render (decide()), looked up by name."""
     states: list = field(default_factory=list)
 
     def __iter__(self):

@@ -44,6 +44,7 @@ TOP_KEYS = {"model", "surface", "retina", "accommodation", "refraction", "grin"}
 
 @dataclass
 class Surface:
+    """A refracting surface (or the stop) of a schematic eye: its conicoid, aperture and the medium after it."""
     name: str
     radius_mm: float
     thickness_mm: float
@@ -79,6 +80,7 @@ class Surface:
 
 @dataclass
 class Retina:
+    """The retina: a conicoid (or a plane) and how far it extends."""
     radius_mm: float
     conic: float = 0.0
     extent_deg: float | None = None
@@ -125,6 +127,7 @@ Accommodation = Laws
 
 @dataclass
 class EyeModel:
+    """A schematic eye: its surfaces in order, the retina, the media and the file's laws."""
     key: str
     name: str
     reference: str

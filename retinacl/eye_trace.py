@@ -31,6 +31,7 @@ T_MIN = -1e-4  # mm; sequential surfaces may touch (the stop on a lens vertex)
 
 @dataclass
 class TraceResult:
+    """Where traced rays end: final points, directions and statuses, and every surface point when asked for."""
     position: np.ndarray   # (N, 3) final point (retina hit, or on the anterior cornea)
     direction: np.ndarray  # (N, 3) final unit direction
     status: np.ndarray     # (N,) int32 Status

@@ -57,6 +57,7 @@ CHANNELS = ("albedo", "emission")
 
 @dataclass
 class Material:
+    """A Lambertian material: albedo and emission (colours, textures, checker colours, spectra), one- or two-sided."""
     name: str
     albedo: np.ndarray            # (3,) linear, multiplies the albedo texture; checker colour a
     emission: np.ndarray          # (3,) scene radiance units, multiplies the emission texture

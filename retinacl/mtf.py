@@ -32,6 +32,7 @@ SCALE_STEP_DEG = 0.01
 
 @dataclass
 class MTF:
+    """The radial and tangential MTF of one field, beside the diffraction limit of the same pupil."""
     frequency_cyc_per_mm: np.ndarray
     radial: np.ndarray
     tangential: np.ndarray

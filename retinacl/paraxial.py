@@ -64,12 +64,14 @@ def _system(model, first: int, last: int, start_gap: float = 0.0, end_gap: float
 
 @dataclass
 class Pupil:
+    """A paraxial pupil: where it lies on the axis and its diameter."""
     z_mm: float
     diameter_mm: float
 
 
 @dataclass
 class ParaxialData:
+    """The eye's first-order (Gaussian) optics: power, focal lengths, cardinal points and pupils."""
     power_D: float
     efl_mm: float              # equivalent focal length 1000 / power (object-space focal length in air)
     front_focal_length_mm: float   # n / P

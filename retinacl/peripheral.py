@@ -51,6 +51,7 @@ GRIN_STEPS = 32         # integration steps for gradient-index lenses (derivativ
 
 @dataclass
 class RefractionPoint:
+    """The refraction at one field angle: sphere, cylinder, axis and the power vector (M, J0, J45)."""
     field_h_deg: float
     field_v_deg: float
     sphere_D: float

@@ -74,6 +74,7 @@ def _gaussian_above(x, r, sigma):
 
 @dataclass(frozen=True)
 class PixelFilter:
+    """A pixel filter by name (box, gaussian, mitchell or point): its weights and its sampling table."""
     name: str = "box"
 
     def __post_init__(self):

@@ -27,6 +27,7 @@ OVERSAMPLING = 4
 
 @dataclass
 class PSF:
+    """A sampled point-spread function (the FFT of the pupil function) on its image-plane grid."""
     intensity: np.ndarray   # (N, N), fftshifted: P' at [N // 2, N // 2]
     pixel_mm: float
     strehl: float           # sampled peak / peak of the same pupil without aberration

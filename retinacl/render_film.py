@@ -83,6 +83,7 @@ def make_projection(geometry: RetinaGeometry, width, height, projection, fov_deg
 
 @dataclass
 class Film:
+    """A render's film: its projection, pixel filter and tiles, and the running sums of every pixel."""
     projection: object                 # OrthographicProjection or EquidistantMap
     pixel_filter: PixelFilter
     tile_pixels: int = TILE_PIXELS

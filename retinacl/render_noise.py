@@ -64,6 +64,7 @@ def parse_noise(value) -> float:
 
 @dataclass
 class NoiseTarget:
+    """A per-pixel noise goal: the relative standard error to reach, its floor and the samples allowed."""
     target: float                       # relative standard error per pixel
     floor: float = DEFAULT_FLOOR        # of the white level: the darkest mean the error is relative to
     max_spp: int = DEFAULT_MAX_SPP

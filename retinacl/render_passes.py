@@ -40,6 +40,7 @@ class BudgetExpired(Exception):
 
 @dataclass
 class Budget:
+    """A render's time budget: the start time and the limit in seconds (None: none)."""
     start: float
     limit: float | None
 
@@ -52,6 +53,7 @@ class Budget:
 
 @dataclass
 class PassStats:
+    """The kernel time and launches of a render's passes."""
     kernel_seconds: float = 0.0
     first_launch_seconds: float = 0.0
     first_launch_paths: float = 0.0

@@ -851,6 +851,7 @@ def pixel_centres(width, height):
 # ------------------------------------------------------------------ orthographic
 @dataclass
 class OrthographicProjection:
+    """Pixels on the plane tangent to the retina at the image centre, projected orthographically."""
     geometry: RetinaGeometry
     width: int
     height: int
@@ -981,6 +982,7 @@ def project_to_retina(geometry, q, n0):
 # ------------------------------------------------------------------ equidistant
 @dataclass
 class EquidistantMap:
+    """Pixels at equal angles of visual field from a centre direction (the equidistant angular map)."""
     geometry: RetinaGeometry
     width: int
     height: int

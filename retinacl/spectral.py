@@ -311,6 +311,7 @@ def monochromatic_wavelength(scene):
 
 @dataclass
 class SpectralDecision:
+    """The dispersion effect's verdict: a spectral or a monochrome render (at which wavelength), and why."""
     spectral: bool
     wavelength_nm: float | None   # the monochrome render's wavelength (None: the model's)
     reason: str

@@ -21,6 +21,7 @@ DEFAULT_RAYS = 1024
 
 @dataclass
 class FieldResult:
+    """One field's chief ray on the retina and its RMS spot, on the model's retina and on a flat one."""
     field_deg: float
     chief_y_mm: float
     chief_z_mm: float

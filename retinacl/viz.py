@@ -40,6 +40,7 @@ TISSUE_OPACITY = {"cornea": 0.35, "iris": 0.9, "lens": 0.45, "retina": 0.55, "ot
 # ------------------------------------------------------------------ view
 @dataclass
 class EyeView:
+    """A 3D view of an eye: the pyvista plotter and the meshes of its parts, ray fans and retinal image."""
     model: EyeModel
     plotter: object
     parts: list
