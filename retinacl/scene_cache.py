@@ -88,7 +88,9 @@ def _environment() -> dict:
 
 
 def entry_path(path: Path) -> Path:
-    name = hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:32]
+    """The entry of the scene file at `path`: by the file it is and by the path as given, which
+    the scene keeps as its source (and its assets' names are relative to)."""
+    name = hashlib.sha256(f"{path.resolve()}\0{path}".encode()).hexdigest()[:32]
     return cache_dir("scene") / f"{name}.pkl"
 
 
@@ -147,8 +149,12 @@ def _write(entry_file: Path, entry: dict) -> None:
         with open(tmp, "wb") as fh:
             pickle.dump(entry, fh, protocol=pickle.HIGHEST_PROTOCOL)
         os.replace(tmp, entry_file)
-    except OSError:     # a cache that cannot be written only costs the rebuild
-        tmp.unlink(missing_ok=True)
+    except Exception as exc:   # noqa: BLE001 - a folder that cannot be written, a scene that cannot
+        logging.getLogger("retinacl.cache").debug("retinacl: cannot write %s: %s", entry_file, exc)
+        try:                   # be pickled: the cache only costs the rebuild, the load goes on
+            tmp.unlink(missing_ok=True)
+        except OSError:
+            pass
 
 
 def load(path: Path, text: bytes, build: Callable[[list], object]):

@@ -167,3 +167,22 @@ def test_scene_modules_are_every_module_a_scene_load_runs(tmp_path):
     imported = {m.removeprefix("retinacl.") for m in json.loads(out.stdout)}
     assert imported - {"scene_cache"} <= set(scene_cache.SCENE_MODULES), imported - set(scene_cache.SCENE_MODULES)
     assert "scene" in imported and "texture" in imported
+
+
+def test_a_scene_that_cannot_be_cached_still_loads(tmp_path, cache, monkeypatch):
+    p = textured_scene(tmp_path)
+
+    def refuse(*a, **k):
+        raise pickle.PicklingError("cannot pickle this")
+    monkeypatch.setattr(scene_cache.pickle, "dump", refuse)
+    assert isinstance(S.load_scene(p), S.Scene)
+    assert not scene_cache.entry_path(p).exists() and not list(cache.glob("*.tmp"))
+
+
+def test_the_scene_keeps_the_path_it_was_loaded_by(tmp_path, cache, monkeypatch):
+    p = textured_scene(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    assert S.load_scene("tex.toml").source == "tex.toml"
+    assert S.load_scene(p).source == str(p)                 # the same file by another path
+    assert S.load_scene("tex.toml").source == "tex.toml"    # each read back from its own entry
+    assert len(list(cache.glob("*.pkl"))) == 2
