@@ -759,13 +759,35 @@ def _transform(m: np.ndarray, v, f, n, flip: bool):
     return v, f, n
 
 
+def _recording_resolver(path: Path, assets: list):
+    """trimesh's file resolver for a mesh file, noting in `assets` every file trimesh looks for
+    on its own (an OBJ's MTL and textures, a glTF's buffers and images), found or not: what the
+    scene's cache entry must check besides the files the scene names (retinacl.scene_cache)."""
+    import os
+
+    from trimesh.resolvers import FilePathResolver
+
+    class Recording(FilePathResolver):
+        def get(self, name):
+            # the places trimesh's FilePathResolver.get tries, in its order
+            for candidate in dict.fromkeys((name.strip(), name.strip().lstrip("/"), os.path.split(name)[-1])):
+                assets.append(Path(os.path.normpath(os.path.join(self.parent, candidate))))
+            return super().get(name)
+
+        def namespaced(self, namespace):
+            return Recording(os.path.join(self.parent, namespace))
+
+    return Recording(str(path))
+
+
 def _load_mesh_file(ctx: _Ctx, path: Path, where: str, value):
     """[(mesh, 4x4 file-from-mesh transform)] for the meshes in a file (glTF and OBJ
     files may hold several, placed by the file's scene graph)."""
     import trimesh
 
     try:
-        loaded = trimesh.load(str(path), force="scene", process=False)
+        loaded = trimesh.load(str(path), force="scene", process=False,
+                              resolver=_recording_resolver(path, ctx.assets))
     except Exception as exc:
         raise ctx.error(where, "file", value, f"trimesh cannot read it: {exc}") from exc
     # Not Scene.dump(): it re-creates the meshes and loses the file's vertex normals.

@@ -7,18 +7,18 @@ the cached :class:`~retinacl.scene.Scene` back takes ~6 ms. An entry is a pickle
 and what it was built from:
 
 - the scene file's bytes (its sha256),
-- every asset the loader opened (meshes, textures, spectrum CSVs: ``_Ctx.asset``), by the
-  sha256 of its bytes,
+- every asset the loader opened (meshes, textures, spectrum CSVs: ``_Ctx.asset``) and every
+  file trimesh looked for on its own (an OBJ's MTL and textures, a glTF's buffers and images:
+  ``scene._recording_resolver``), by the sha256 of its bytes (or its absence),
 - the source of the modules that build a scene (SCENE_MODULES), Python's and numpy's
   versions, and the installed copy (its package file's path, size and modification time) of
   each of trimesh, pillow and colour-science that was imported when it was built (a library
   that was not imported cannot have shaped the result),
 - the loader's log lines (dropped degenerate triangles), said again on every load.
 
-A hit needs all of them to match; anything else rebuilds the entry. Scenes with an OBJ or
-glTF (``.gltf``) mesh are not cached: trimesh opens their MTL files, textures and buffers
-itself, files the loader never sees, so a change there could not be noticed. An entry that
-cannot be read is removed with one warning and rebuilt (as retinacl.cache does).
+A hit needs all of them to match; anything else rebuilds the entry. A mesh scene read back
+skips importing trimesh too (~0.3 s: the OBJ scene loads in ~20 ms instead of ~0.35 s). An
+entry that cannot be read is removed with one warning and rebuilt (as retinacl.cache does).
 """
 
 from __future__ import annotations
@@ -41,8 +41,6 @@ SCENE_MODULES = ("scene", "primitives", "material", "structs", "status", "scene_
                  "cache", "resources", "media")
 # the libraries a scene's content can depend on (import names)
 LIBRARIES = ("trimesh", "PIL", "colour")
-# mesh formats whose files name other files that trimesh opens by itself
-REFERENCING_SUFFIXES = (".obj", ".gltf")
 SCENE_LOGGER = "retinacl.scene"
 
 _CODE: list[str] = []
@@ -59,8 +57,12 @@ def code_fingerprint() -> str:
     return _CODE[0]
 
 
-def _digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+def _digest(path: Path) -> str | None:
+    """sha256 of the file's bytes; None where there is no file (one looked for and not found)."""
+    try:
+        return hashlib.sha256(path.read_bytes()).hexdigest()
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+        return None
 
 
 def _library_identity(module: str) -> list | None:
@@ -114,8 +116,7 @@ def _stale(entry: dict, text_digest: str) -> str | None:
     if entry.get("text") != text_digest:
         return "text"
     for asset, digest in entry["assets"]:
-        p = Path(asset)
-        if not p.is_file() or _digest(p) != digest:
+        if _digest(Path(asset)) != digest:
             return f"asset {asset}"
     for module, identity in entry["libraries"].items():
         if _library_identity(module) != identity:
@@ -174,8 +175,6 @@ def load(path: Path, text: bytes, build: Callable[[list], object]):
         scene = build(assets)
     finally:
         log.removeHandler(recorder)
-    if any(a.suffix.lower() in REFERENCING_SUFFIXES for a in assets):
-        return scene
     entry = dict(_environment(), text=text_digest, scene=scene, log=recorder.records,
                  assets=[(str(a.resolve()), _digest(a)) for a in dict.fromkeys(assets)],
                  libraries={m: v for m in LIBRARIES if m in sys.modules and (v := _library_identity(m))})

@@ -1,6 +1,6 @@
 """The scene cache (retinacl.scene_cache): a cached load is the scene a fresh parse builds,
-and every input of the build - the file, its assets, the loader's code, the libraries -
-invalidates it; damaged entries heal; OBJ scenes are never cached."""
+and every input of the build - the file, its assets and the files trimesh opens on its own,
+the loader's code, the libraries - invalidates it; damaged entries heal."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ import shutil
 import subprocess
 import sys
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -67,13 +68,9 @@ def never_build(monkeypatch):
 def test_a_cached_scene_is_the_scene_a_fresh_parse_builds(name, cache, monkeypatch):
     path = S.resolve_scene_path(name)
     first = S.load_scene(name)
-    referencing = any(p.suffix in scene_cache.REFERENCING_SUFFIXES for p in
-                      [path.parent / o["file"] for o in tomllib.loads(path.read_text()).get("object", [])
-                       if "file" in o])
-    assert scene_cache.entry_path(path).exists() == (not referencing)
+    assert scene_cache.entry_path(path).exists()
     fresh = parsed(path)
-    if not referencing:
-        never_build(monkeypatch)
+    never_build(monkeypatch)
     again = S.load_scene(name)
     assert again is not first
     assert_same_scene(again, fresh)
@@ -148,10 +145,42 @@ def test_the_loaders_warnings_are_said_on_every_load(tmp_path, cache, caplog):
     assert len(messages[0]) == 1 and "degenerate" in messages[0][0] and messages[1] == messages[0]
 
 
-def test_an_obj_scene_is_parsed_every_time(cache):
-    path = scenes_dir() / "textured_obj.toml"
-    S.load_scene(path)
-    assert not scene_cache.entry_path(path).exists()
+def obj_scene(tmp_path):
+    """The packaged OBJ cube (its MTL names checker.png) copied beside a scene file."""
+    for f in ("cube.obj", "cube.mtl", "checker.png"):
+        shutil.copy(ASSETS / f, tmp_path / f)
+    p = tmp_path / "obj.toml"
+    p.write_text(HEAD + '[[object]]\ntype = "mesh"\nfile = "cube.obj"\n')
+    return p
+
+
+def test_an_obj_scene_notices_its_mtl_and_texture(tmp_path, cache, monkeypatch):
+    """trimesh opens an OBJ's MTL and the MTL's texture itself: the entry checks them too."""
+    p = obj_scene(tmp_path)
+    assert np.allclose(S.load_scene(p).materials[0].albedo, 1.0)           # Kd 1 1 1
+    entry = pickle.loads(scene_cache.entry_path(p).read_bytes())
+    seen = {Path(a).name for a, _ in entry["assets"]}
+    assert {"cube.obj", "cube.mtl", "checker.png"} <= seen, seen
+    (tmp_path / "cube.mtl").write_text((tmp_path / "cube.mtl").read_text().replace("Kd 1 1 1", "Kd 0.5 0.5 0.5"))
+    sc = S.load_scene(p)
+    assert np.allclose(sc.materials[0].albedo, 128 / 255)                  # trimesh keeps 8-bit colours
+    assert_same_scene(sc, parsed(p))
+    from PIL import Image
+    Image.fromarray(np.full((4, 4, 3), 255, np.uint8)).save(tmp_path / "checker.png")
+    sc = S.load_scene(p)
+    assert np.allclose(sc.textures[0].texels, 1.0)
+    assert_same_scene(sc, parsed(p))
+    never_build(monkeypatch)                                                  # and now unchanged: read back
+    assert_same_scene(S.load_scene(p), sc)
+
+
+def test_a_file_trimesh_looked_for_and_did_not_find_is_checked_too(tmp_path, cache):
+    p = obj_scene(tmp_path)
+    mtl = (tmp_path / "cube.mtl").read_text()
+    (tmp_path / "cube.mtl").unlink()
+    assert S.load_scene(p).materials[0].name != "cube/checker"              # no MTL: no file material
+    (tmp_path / "cube.mtl").write_text(mtl)                                   # it appears
+    assert S.load_scene(p).materials[0].name == "cube/checker"
 
 
 def test_scene_modules_are_every_module_a_scene_load_runs(tmp_path):
