@@ -21,8 +21,9 @@
    them costs) and the warm render with diffraction off (what the effect costs); the host
    overhead is the process's wall time less the kernel time. Each case is run several times,
    interleaved round by round, and its median run reported with the spread.
-   (Python's own bytecode cache is left as the environment has it: PYTHONDONTWRITEBYTECODE
-   makes every start recompile retinacl's modules, ~0.1 s.)
+   retinacl's bytecode is compiled first (as `pip install` leaves it): with
+   PYTHONDONTWRITEBYTECODE set, an edited checkout's stale bytecode is recompiled at every
+   start, ~0.1 s that no installed copy pays.
 5. Pupil samples blocked (directions the sampler draws that do not leave the eye), by
    field angle, traced in float64: now, and before the exact passing pupil (clipped-ellipse
    pupil bounds, benchmarks/results/render.json of commit bbf27b3).
@@ -170,6 +171,10 @@ def startup(repeats):
     """Each case `repeats` times (cold A twice), the cases interleaved round by round so that
     the machine's slow spells fall on all of them; a new pupil and a new accommodation take
     another value each round (each a configuration the cache has not seen)."""
+    import retinacl
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    subprocess.run([sys.executable, "-m", "compileall", "-q", "-f", str(Path(retinacl.__file__).parent)], check=True, env=env)
     runs = {k: [] for k in ("cold_A_all_caches_empty", "cold_B_retinacl_caches_empty_pocl_warm",
                             "cold_B_host_trace_numpy", "warm", "new_pupil", "new_accommodation",
                             "warm_diffraction_off")}
