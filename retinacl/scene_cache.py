@@ -19,6 +19,8 @@ and what it was built from:
 A hit needs all of them to match; anything else rebuilds the entry. A mesh scene read back
 skips importing trimesh too (~0.3 s: the OBJ scene loads in ~20 ms instead of ~0.35 s). An
 entry that cannot be read is removed with one warning and rebuilt (as retinacl.cache does).
+Entries are pickles, loaded as trusted: like the compiled programs beside them, the cache folder
+must be writable by its user only (~/.cache/retinacl is).
 """
 
 from __future__ import annotations
