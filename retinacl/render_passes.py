@@ -80,10 +80,10 @@ class Launcher:
         self.host = np.zeros((self.max_items, film.accum_stride), np.float32)
         # A fixed work-group size: PoCL compiles a kernel per work-group size on its first launch.
         self.local = min(WORK_GROUP, ctx.devices[0].max_work_group_size)
-        self.t0 = time.perf_counter()
 
     def _run(self, n: int, n_samples: int, b_jobs) -> float:
         cl = self.cl
+        t0 = time.perf_counter()
         self.params["n_pixels"], self.params["n_samples"] = n, n_samples
         cl.enqueue_copy(self.queue, self.b_params, self.params)
         cl.enqueue_fill_buffer(self.queue, self.b_accum, np.float32(0), 0, n * self.film.accum_stride * 4)
@@ -91,12 +91,15 @@ class Launcher:
                     *self.args_after, b_jobs, self.b_accum)
         cl.enqueue_copy(self.queue, self.host[:n], self.b_accum)
         self.queue.finish()
+        # kernel time: each launch from its enqueue to its result on the host, summed; the host's
+        # merge of the results into the film (Film.add, ~4 ms a 256^2 tile) is host time
+        seconds = time.perf_counter() - t0
         st = self.stats
         st.launches += 1
         if st.launches == 1:
-            st.first_launch_seconds = time.perf_counter() - self.t0
+            st.first_launch_seconds = seconds
             st.first_launch_paths = float(n) * n_samples
-        st.kernel_seconds = time.perf_counter() - self.t0
+        st.kernel_seconds += seconds
 
     def tile(self, begin: int, n: int, sample_begin: int, n_samples: int) -> float:
         """Samples [sample_begin, + n_samples) of pixels [begin, begin + n); returns the paths."""
