@@ -174,15 +174,19 @@ class Film:
             idx = np.asarray(pixels, np.int64)
             end = int(idx.max()) + 1 if len(idx) else 0
         c = self.colour_channels
-        luma = np.array(self.luma)
         n_a = self.count[idx].astype(np.float64)
-        n_b = tile[:, c + 1].astype(np.float64)
-        n = n_a + n_b
-        mean_a = np.divide(self.rgb[idx] @ luma, n_a, out=np.zeros_like(n_a), where=n_a > 0)
-        mean_b = np.divide(tile[:, :c] @ luma, n_b, out=np.zeros_like(n_b), where=n_b > 0)
-        cross = np.divide((mean_b - mean_a) ** 2 * n_a * n_b, n, out=np.zeros_like(n), where=n > 0)
-        self.y2[idx] += tile[:, c] + cross.astype(np.float32)
-        self.m2_blocks[idx] += tile[:, c + 3] + (cross / self.block).astype(np.float32)
+        if n_a.any():        # pixels with samples already: the pairwise merge's cross term
+            luma = np.array(self.luma)
+            n_b = tile[:, c + 1].astype(np.float64)
+            n = n_a + n_b
+            mean_a = np.divide(self.rgb[idx] @ luma, n_a, out=np.zeros_like(n_a), where=n_a > 0)
+            mean_b = np.divide(tile[:, :c] @ luma, n_b, out=np.zeros_like(n_b), where=n_b > 0)
+            cross = np.divide((mean_b - mean_a) ** 2 * n_a * n_b, n, out=np.zeros_like(n), where=n > 0)
+            self.y2[idx] += tile[:, c] + cross.astype(np.float32)
+            self.m2_blocks[idx] += tile[:, c + 3] + (cross / self.block).astype(np.float32)
+        else:                # a first pass: the sums of squares are the launch's (cross term 0)
+            self.y2[idx] += tile[:, c]
+            self.m2_blocks[idx] += tile[:, c + 3]
         self.rgb[idx] += tile[:, :c]
         self.count[idx] += tile[:, c + 1]
         self.passed += float(tile[:, c + 2].sum(dtype=np.float64))
