@@ -288,20 +288,45 @@ def _zone_rows(model, proj, vergences, wavelength_nm):
     v0 = rule.focus_vergence(model, wavelength_nm)
     lo, hi = vergences
     V = None if lo - 1e-3 <= v0 <= hi + 1e-3 else round(min(max(v0, lo), hi), 2)   # to 0.01 D: shared cache rows
-    # A render asks twice (the effect's rule, then the plan): the second time the rows come from
-    # here, for one surface_array (the configuration) instead of one per zone's cache key (~4 ms).
+    # The image's rows as a set, besides each zone's own cache entry: a render asks twice (the
+    # effect's rule, then the plan), the second time answered from memory; a warm render's first
+    # ask reads one entry instead of the zones' seven (with their keys, ~5 ms -> ~1.5 ms).
     lam = float(model.wavelength_nm if wavelength_nm is None else wavelength_nm)   # the rule passes None, the plan its band
     key = (model.surface_array(float64=True).tobytes(), model.source, lam, tuple(fields), max_cpd, V,
            rule.MTF_TOLERANCE, rule.EE50_TOLERANCE, rule.COARSE_FRACTION)
     if _LAST_ROWS and _LAST_ROWS[0] == key:
-        rows = [(f, dict(r)) for f, r in _LAST_ROWS[1]]
+        rows = _LAST_ROWS[1]
     else:
-        rows = [(float(f), rule.zone_rule(model, float(f), wavelength_nm, max_cpd, V)) for f in fields]
-        _LAST_ROWS[:] = [key, [(f, dict(r)) for f, r in rows]]
-    return fields, rows, (f_min, f_max), max_cpd
+        rows = _cached_rows(key, lambda: [(float(f), rule.zone_rule(model, float(f), wavelength_nm, max_cpd, V))
+                                          for f in fields])
+        _LAST_ROWS[:] = [key, rows]
+    return fields, [(f, dict(r)) for f, r in rows], (f_min, f_max), max_cpd
 
 
 _LAST_ROWS: list = []      # [key, rows] of the last _zone_rows
+
+
+def _cached_rows(key: tuple, build) -> list:
+    """The rows of _zone_rows' `key` from their cache entry (cache_dir("diffraction_rows"),
+    retinacl.cache: keyed also by the rule's version and the source behind a row), else build()."""
+    import hashlib
+    import json
+
+    from . import cache
+    from . import diffraction as rule
+
+    h = hashlib.sha1(key[0])
+    h.update(repr((key[1:], rule.RULE_VERSION, rule._source_fingerprint())).encode())
+    path = cache_dir("diffraction_rows") / f"{h.hexdigest()[:24]}.npz"
+    arrays = cache.load_npz(path, ("json",))
+    if arrays is not None:
+        try:
+            return [(float(f), dict(r)) for f, r in json.loads(str(arrays["json"]))]
+        except (ValueError, TypeError) as exc:
+            cache.discard(path, exc)
+    rows = build()
+    cache.save_npz(path, json=np.array(json.dumps(rows)))
+    return rows
 
 
 def _not_applicable(model, scene):

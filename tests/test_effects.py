@@ -415,6 +415,42 @@ def test_diffraction_rule_reads_the_image_and_caches(monkeypatch, tmp_path):
     assert not off and "uniform field" in why
 
 
+def test_an_images_rule_rows_are_read_back_as_one_entry(monkeypatch, tmp_path, caplog):
+    """The rows of an image's zones are cached together too (render_diffraction._cached_rows): a
+    new process (memory cleared) reads them without asking any zone, a damaged entry is rebuilt."""
+    import logging
+
+    from retinacl import diffraction
+    from retinacl import eye as eye_mod
+    from retinacl import render_diffraction as rd
+    from retinacl.render_film import make_projection
+    from retinacl.retina import RetinaGeometry
+
+    monkeypatch.setenv("RETINACL_CACHE_DIR", str(tmp_path))
+    model = eye_mod.load("navarro").configured(pupil_mm=3.0)
+    proj = make_projection(RetinaGeometry.from_model(model), 64, 64, "orthographic", 10.0, None, (20.0, 0.0))
+    monkeypatch.setattr(rd, "_LAST_ROWS", [])
+    monkeypatch.setattr(diffraction, "_RULE_MEMORY", {})
+    fields, rows, span, max_cpd = rd._zone_rows(model, proj, (0.5, 0.5), None)
+    assert len(fields) >= 3 and len(list(tmp_path.glob("diffraction_rows/*.npz"))) == 1
+
+    def asked(*a, **k):
+        raise AssertionError("a zone's row was asked for")
+    real = diffraction.zone_rule
+    rd._LAST_ROWS.clear()
+    diffraction._RULE_MEMORY.clear()
+    monkeypatch.setattr(diffraction, "zone_rule", asked)
+    again = rd._zone_rows(model, proj, (0.5, 0.5), None)
+    assert np.array_equal(again[0], fields) and again[1] == rows and again[2:] == (span, max_cpd)
+    (entry,) = tmp_path.glob("diffraction_rows/*.npz")
+    entry.write_bytes(b"not a zip")
+    rd._LAST_ROWS.clear()
+    monkeypatch.setattr(diffraction, "zone_rule", real)
+    with caplog.at_level(logging.WARNING, logger="retinacl.cache"):
+        assert rd._zone_rows(model, proj, (0.5, 0.5), None)[1] == rows
+    assert any("unreadable" in r.getMessage() for r in caplog.records) and entry.exists()
+
+
 # ------------------------------------------------------------------ what an emissive scene's program holds
 def _functions(cl_file: str) -> set:
     from retinacl.resources import kernels_dir
