@@ -12,7 +12,7 @@ sees half a file; a cache folder that cannot be written only costs the rebuild.
     value = cache.load_or_build(path, KEYS, build=..., to_arrays=..., from_arrays=...)
 
 or, one step at a time: ``arrays = cache.load_npz(path, KEYS)`` (None on a miss) and
-``cache.save_npz(path, **arrays)``.
+``cache.save_npz(path, **arrays)``; ``cache.write_atomically(path, write)`` for other formats.
 """
 
 from __future__ import annotations
@@ -59,23 +59,30 @@ def load_npz(path: str | Path, keys: Iterable[str]) -> dict | None:
         return None
 
 
-def save_npz(path: str | Path, **arrays) -> bool:
-    """Write an entry atomically (temporary file, then rename); False if the folder
-    cannot be written (the cache is then only slower)."""
+def write_atomically(path: str | Path, write: Callable, errors: tuple = (OSError,)) -> bool:
+    """Write an entry with write(binary file) to a temporary file in its folder, then rename it
+    into place (a reader never sees half a file); False if that raised one of `errors` (a folder
+    that cannot be written: the cache is then only slower), the temporary file removed."""
     path = Path(path)
-    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp{path.suffix}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(tmp, **arrays)
+        with open(tmp, "wb") as fh:
+            write(fh)
         os.replace(tmp, path)
         return True
-    except OSError as exc:
+    except errors as exc:
         log.debug("retinacl: cannot write cache entry %s: %s", path, exc)
         try:
             tmp.unlink(missing_ok=True)
         except OSError:
             pass
         return False
+
+
+def save_npz(path: str | Path, **arrays) -> bool:
+    """Write an entry atomically (write_atomically); False if the folder cannot be written."""
+    return write_atomically(path, lambda fh: np.savez(fh, **arrays))
 
 
 def load_or_build(path: str | Path, keys: Iterable[str], build: Callable[[], object],

@@ -84,6 +84,7 @@ import numpy as np
 
 from .blas_threads import single_threaded_blas
 from . import paraxial, psf, structs, trace64
+from .cache import save_npz
 from .resources import cache_dir
 from .retina import RetinaGeometry
 from .status import Status
@@ -335,10 +336,7 @@ def zone_tables(model, field_deg, wavelength_nm, vergences_D, size=DEFAULT_SIZE,
                           f"rebuilding it", stacklevel=2)
             path.unlink(missing_ok=True)
     z = build_zone(model, field_deg, wavelength_nm, vergences_D, size, pupil_samples)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(tmp, **z.arrays())
-    tmp.replace(path)
+    save_npz(path, **z.arrays())    # atomic, per process; a folder that cannot be written only costs time
     return z
 
 

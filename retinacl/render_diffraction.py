@@ -318,14 +318,8 @@ def _cached_rows(key: tuple, build) -> list:
     h = hashlib.sha1(key[0])
     h.update(repr((key[1:], rule.RULE_VERSION, rule._source_fingerprint())).encode())
     path = cache_dir("diffraction_rows") / f"{h.hexdigest()[:24]}.npz"
-    arrays = cache.load_npz(path, ("json",))
-    if arrays is not None:
-        try:
-            return [(float(f), dict(r)) for f, r in json.loads(str(arrays["json"]))]
-        except (ValueError, TypeError) as exc:
-            cache.discard(path, exc)
-    rows = build()
-    cache.save_npz(path, json=np.array(json.dumps(rows)))
+    rows, _ = cache.load_or_build(path, ("json",), build, lambda rows: {"json": np.array(json.dumps(rows))},
+                                  lambda a: [(float(f), dict(r)) for f, r in json.loads(str(a["json"]))])
     return rows
 
 

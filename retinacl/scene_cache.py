@@ -3,8 +3,8 @@
 Parsing a scene file, building its primitives and reading its textures took ~30 ms of the
 default render's ~0.3 s of warm host time (the eye chart: 56 quads, 14 textures); reading
 the cached :class:`~retinacl.scene.Scene` back takes ~6 ms. An entry is a pickle under
-``cache_dir("scene")``, one per scene file (named by its resolved path), holding the scene
-and what it was built from:
+``cache_dir("scene")``, one per scene file and the path it was given by (the scene keeps
+that path as its source), holding the scene and what it was built from:
 
 - the scene file's bytes (its sha256),
 - every asset the loader opened (meshes, textures, spectrum CSVs: ``_Ctx.asset``) and every
@@ -33,7 +33,7 @@ import sys
 from pathlib import Path
 from typing import Callable
 
-from .cache import discard
+from .cache import discard, write_atomically
 from .resources import cache_dir
 
 FORMAT = 1
@@ -146,18 +146,9 @@ def _read(entry_file: Path, text_digest: str):
 
 
 def _write(entry_file: Path, entry: dict) -> None:
-    tmp = entry_file.with_name(f"{entry_file.stem}.{os.getpid()}.tmp")
-    try:
-        entry_file.parent.mkdir(parents=True, exist_ok=True)
-        with open(tmp, "wb") as fh:
-            pickle.dump(entry, fh, protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(tmp, entry_file)
-    except Exception as exc:   # noqa: BLE001 - a folder that cannot be written, a scene that cannot
-        logging.getLogger("retinacl.cache").debug("retinacl: cannot write %s: %s", entry_file, exc)
-        try:                   # be pickled: the cache only costs the rebuild, the load goes on
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+    # a folder that cannot be written or a scene that cannot be pickled only costs the rebuild
+    write_atomically(entry_file, lambda fh: pickle.dump(entry, fh, protocol=pickle.HIGHEST_PROTOCOL),
+                     errors=(Exception,))
 
 
 def load(path: Path, text: bytes, build: Callable[[list], object]):

@@ -205,7 +205,7 @@ def test_a_scene_that_cannot_be_cached_still_loads(tmp_path, cache, monkeypatch)
         raise pickle.PicklingError("cannot pickle this")
     monkeypatch.setattr(scene_cache.pickle, "dump", refuse)
     assert isinstance(S.load_scene(p), S.Scene)
-    assert not scene_cache.entry_path(p).exists() and not list(cache.glob("*.tmp"))
+    assert not scene_cache.entry_path(p).exists() and not list(cache.glob("*.tmp*"))
 
 
 def test_the_scene_keeps_the_path_it_was_loaded_by(tmp_path, cache, monkeypatch):
