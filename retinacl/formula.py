@@ -70,5 +70,11 @@ class Formula:
     def __call__(self, **values) -> float:
         return float(_evaluate(self._tree, values))
 
+    def __deepcopy__(self, memo):
+        """The formula itself: it never changes once parsed, so a copied eye model (every
+        EyeModel.configured) shares it instead of copying its syntax tree, ~1 ms of a navarro
+        configuration's ~1.3 ms."""
+        return self
+
     def __repr__(self):
         return f"Formula({self.text!r})"

@@ -489,7 +489,7 @@ def field_wavefront(model, field_deg: float, wavelength_nm: float | None = None,
            float(object_vergence_D))
     fw = _FIELD_MEMO.pop(key, None)
     if fw is None:
-        # one copy per configuration, shared by its fields (~5 ms a deepcopy, 14 a cold render)
+        # one copy per configuration, shared by its fields (a deepcopy each otherwise, 14 a cold render)
         own = _MODEL_COPIES.pop(key[:3], None)
         _MODEL_COPIES[key[:3]] = own = copy.deepcopy(m) if own is None else own
         while len(_MODEL_COPIES) > FIELD_MEMO_SIZE:

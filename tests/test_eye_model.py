@@ -167,6 +167,21 @@ def test_navarro_accommodation_laws():
     assert model.anterior_chamber_depth_mm == pytest.approx(0.55 + 3.05 - 0.05 * math.log(5))
 
 
+def test_configured_eyes_share_their_laws_not_their_surfaces():
+    """A parsed formula never changes: configured copies share it (formula.Formula.__deepcopy__)
+    while each gets its own surfaces, so configuring one leaves the others as they were."""
+    import copy
+
+    base = eye.load("navarro")
+    a, b = base.configured(accommodation=4.0), base.configured(accommodation=0.0)
+    fa = a.accommodation.laws["lens_front"]["radius_mm"]
+    assert fa is base.accommodation.laws["lens_front"]["radius_mm"] and copy.deepcopy(fa) is fa
+    front = lambda m: {s.name: s for s in m.surfaces}["lens_front"]   # noqa: E731
+    assert front(a) is not front(b) and front(a) is not front(base)
+    assert front(a).radius_mm == pytest.approx(10.2 - 1.75 * math.log(5)) and front(b).radius_mm == 10.2
+    assert front(base).radius_mm == 10.2 and fa(A=4.0) == pytest.approx(front(a).radius_mm)
+
+
 def test_pupil_override():
     model = eye.load("navarro").configured(pupil_mm=4.0)
     assert model.stop.semi_diameter_mm == 2.0
