@@ -98,3 +98,12 @@ def load_or_build(path: str | Path, keys: Iterable[str], build: Callable[[], obj
     value = build()
     save_npz(path, **to_arrays(value))
     return value, False
+
+
+def load_or_build_json(path: str | Path, build: Callable[[], object]):
+    """(value, from_cache) for a JSON-able value kept as the entry's one string array "json"
+    (load_or_build: an entry that does not parse is removed and rebuilt)."""
+    import json
+
+    return load_or_build(path, ("json",), build, lambda v: {"json": np.array(json.dumps(v))},
+                         lambda a: json.loads(str(a["json"])))

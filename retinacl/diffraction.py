@@ -213,7 +213,6 @@ def cached_blur_ratio(model, field_deg: float, wavelength_nm=None, max_cpd: floa
     unreadable entry is removed and rebuilt). A field whose wavefront is too steep for the FFT
     PSF, or one the model cannot image, gives {"skip": reason}."""
     import hashlib
-    import json
 
     from . import cache
     from .resources import cache_dir
@@ -228,23 +227,16 @@ def cached_blur_ratio(model, field_deg: float, wavelength_nm=None, max_cpd: floa
     key = h.hexdigest()[:24]
     if key in _RULE_MEMORY:
         return dict(_RULE_MEMORY[key])
-    path = cache_dir("diffraction_rule") / f"{key}.npz"
-    arrays = cache.load_npz(path, ("json",))
-    if arrays is not None:
+    def build():
         try:
-            row = json.loads(str(arrays["json"]))
-        except ValueError as exc:
-            cache.discard(path, exc)
-            arrays = None
-    if arrays is None:
-        try:
-            row = blur_ratio(m, float(field_deg), None, vergence_D, geometric=True, max_cpd=max_cpd,
-                             ee50=max_cpd >= DEFAULT_MAX_CPD)     # the criterion's EE50 test (module docstring)
+            return blur_ratio(m, float(field_deg), None, vergence_D, geometric=True, max_cpd=max_cpd,
+                              ee50=max_cpd >= DEFAULT_MAX_CPD)     # the criterion's EE50 test (module docstring)
         except KickTableError as exc:      # W too steep for the FFT PSF: deep in the geometric regime
-            row = {"skip": f"the wavefront is too steep for an FFT PSF ({exc}); the geometric PSF is exact there"}
+            return {"skip": f"the wavefront is too steep for an FFT PSF ({exc}); the geometric PSF is exact there"}
         except ValueError as exc:          # FieldError, or mtf.retinal_scale at the edge of the imaged field
-            row = {"skip": f"{exc}"}
-        cache.save_npz(path, json=np.array(json.dumps(row)))
+            return {"skip": f"{exc}"}
+
+    row, _ = cache.load_or_build_json(cache_dir("diffraction_rule") / f"{key}.npz", build)
     _RULE_MEMORY[key] = row
     return dict(row)
 

@@ -310,17 +310,14 @@ def _cached_rows(key: tuple, build) -> list:
     """The rows of _zone_rows' `key` from their cache entry (cache_dir("diffraction_rows"),
     retinacl.cache: keyed also by the rule's version and the source behind a row), else build()."""
     import hashlib
-    import json
 
     from . import cache
     from . import diffraction as rule
 
     h = hashlib.sha1(key[0])
     h.update(repr((key[1:], rule.RULE_VERSION, rule._source_fingerprint())).encode())
-    path = cache_dir("diffraction_rows") / f"{h.hexdigest()[:24]}.npz"
-    rows, _ = cache.load_or_build(path, ("json",), build, lambda rows: {"json": np.array(json.dumps(rows))},
-                                  lambda a: [(float(f), dict(r)) for f, r in json.loads(str(a["json"]))])
-    return rows
+    rows, _ = cache.load_or_build_json(cache_dir("diffraction_rows") / f"{h.hexdigest()[:24]}.npz", build)
+    return [(float(f), dict(r)) for f, r in rows]
 
 
 def _not_applicable(model, scene):
